@@ -1,0 +1,169 @@
+"""Primal-dual interior-point method of one level (paper section 2, appendix B).
+
+The level is posed on the remaining variables ``z`` (``x = x0 + N z``):
+
+* equality rows with residual ``r_eq = E z + r_eq0`` (least squares),
+* inequality rows with value ``r = A z + r0`` that must satisfy ``r >= 0``.
+
+Two kinds of inequality rows share one formulation, with slack ``w >= 0`` and
+multiplier ``lam >= 0``, complementarity ``lam * w = sigma * mu``:
+
+* the level's own rows are *elastic* (``gamma = 1``): ``r - w = v = -lam`` where
+  ``v <= 0`` is the violation (the paper's ``v_I``, eqs. (3), (17));
+* inactive rows of higher levels are *hard* (``gamma = 0``): ``r = w`` (eq. (18)).
+
+The primal residual is ``r - w + gamma * lam``. Eliminating ``dw`` and ``dlam``
+gives the weights ``d = lam / (w + gamma * lam)``: ``-v / (w - v)`` for elastic
+rows, ``lam / w`` for hard rows, exactly the diagonal of ``C_l`` in (12).
+Mehrotra's predictor-corrector (appendix B) uses one factorisation per Newton
+iteration, with separate centring for the two groups.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .polish import polish_level
+
+__all__ = ["LevelIPMResult", "solve_level"]
+
+
+@dataclass
+class LevelIPMResult:
+    z: np.ndarray          # step in the remaining variables
+    r_eq: np.ndarray       # equality residuals at the end
+    r: np.ndarray          # inequality values at the end
+    w: np.ndarray          # slacks
+    lam: np.ndarray        # multipliers (elastic rows: -violation)
+    iterations: int
+    kkt_norm: float
+    converged: bool
+    polished: bool = False
+
+
+def _max_step(x: np.ndarray, dx: np.ndarray) -> float:
+    neg = dx < 0.0
+    if not np.any(neg):
+        return np.inf
+    return float(np.min(-x[neg] / dx[neg]))
+
+
+def solve_level(E, r_eq0, A, r0, gamma, row_scale, linear, options) -> LevelIPMResult:
+    """Run the interior-point method of one level.
+
+    Parameters
+    ----------
+    E : (me, nr) array
+        Projected equality rows.
+    r_eq0 : (me,) array
+        Equality residuals ``E_orig x0 - e`` at the start point.
+    A : (mi, nr) array
+        Projected inequality rows (``r = A z + r0 >= 0``).
+    r0 : (mi,) array
+        Inequality values at the start point.
+    gamma : (mi,) array
+        1.0 for the level's own (elastic) rows, 0.0 for hard rows of higher levels.
+    row_scale : (mi,) array
+        Norm of each inequality row (scales the complementarity test).
+    linear : NormalForm or LeastSquaresForm
+        Newton-system solver.
+    options : Options
+
+    Returns
+    -------
+    LevelIPMResult
+    """
+    nr = E.shape[1]
+    mi = A.shape[0]
+    z = np.zeros(nr)
+    r_eq = r_eq0.copy()
+    r = r0.copy()
+    elastic = gamma > 0.0
+    hard = ~elastic
+    n_el = int(np.count_nonzero(elastic))
+    n_hd = mi - n_el
+    s2 = np.where(elastic, row_scale ** 2, 1.0)
+
+    # starting point: elastic rows are primal feasible by construction
+    # (r = max(r,0) - max(-r,0)); hard rows start at their current value.
+    delta = np.maximum(row_scale, 1e-8)
+    w = np.where(elastic, np.maximum(r, 0.0) + delta, np.maximum(r, delta))
+    lam = np.where(elastic, np.maximum(-r, 0.0) + delta, delta)
+
+    tol = options.tol
+    tol_c = options.tol_complementarity
+    ftb = options.fraction_to_boundary
+    iterations = 0
+    kkt = np.inf
+    converged = False
+    last_try = np.inf
+    for it in range(options.max_iter + 1):
+        g_eq = E.T @ r_eq if r_eq.size else np.zeros(nr)
+        g_in = A.T @ lam
+        Kx = g_eq - g_in
+        Kp = r - w + gamma * lam
+        comp = lam * w
+        stat = float(np.max(np.abs(Kx), initial=0.0))
+        prim = float(np.max(np.abs(Kp), initial=0.0))
+        compn = float(np.max(comp / s2, initial=0.0))
+        kkt = max(stat, prim, compn)
+        stat_scale = 1.0 + max(float(np.max(np.abs(g_eq), initial=0.0)),
+                               float(np.max(np.abs(g_in), initial=0.0)))
+        prim_scale = 1.0 + float(np.max(np.abs(r), initial=0.0))
+        if stat <= tol * stat_scale and prim <= tol * prim_scale and compn <= tol_c:
+            converged = True
+            break
+        last = it == options.max_iter
+        if options.polish and mi and (last or (compn < options.polish_trigger
+                                              and compn < 0.1 * last_try)):
+            last_try = compn
+            pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, w, lam, options)
+            if pp is not None:
+                return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
+                                      iterations=iterations, kkt_norm=pp.kkt_norm,
+                                      converged=True, polished=True)
+        if last:
+            break
+        iterations += 1
+        denom = w + gamma * lam
+        d = lam / denom
+        linear.factor(E, A, d)
+
+        # predictor (affine scaling, sigma = 0)
+        Kc = comp
+        q = -lam + (Kc + lam * Kp) / denom
+        dz = linear.solve(r_eq, q, d)
+        t = A @ dz
+        dlam = -(Kc + lam * Kp + lam * t) / denom
+        dw = t + gamma * dlam + Kp
+        a_aff = min(1.0, _max_step(w, dw), _max_step(lam, dlam))
+
+        tau = np.zeros(mi)
+        if mi:
+            w_aff = w + a_aff * dw
+            l_aff = lam + a_aff * dlam
+            for mask, cnt in ((elastic, n_el), (hard, n_hd)):
+                if cnt:
+                    mu = float(np.dot(lam[mask], w[mask])) / cnt
+                    mu_aff = float(np.dot(l_aff[mask], w_aff[mask])) / cnt
+                    sigma = (mu_aff / mu) ** 3 if mu > 0 else 0.0
+                    tau[mask] = min(sigma, 1.0) * mu
+            # corrector
+            Kc = comp + dlam * dw - tau
+            q = -lam + (Kc + lam * Kp) / denom
+            dz = linear.solve(r_eq, q, d)
+            t = A @ dz
+            dlam = -(Kc + lam * Kp + lam * t) / denom
+            dw = t + gamma * dlam + Kp
+        alpha = min(1.0, ftb * _max_step(w, dw), ftb * _max_step(lam, dlam))
+
+        z += alpha * dz
+        if r_eq.size:
+            r_eq += alpha * (E @ dz)
+        r += alpha * t
+        w += alpha * dw
+        lam += alpha * dlam
+    return LevelIPMResult(z=z, r_eq=r_eq, r=r, w=w, lam=lam, iterations=iterations,
+                          kkt_norm=kkt, converged=converged)

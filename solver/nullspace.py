@@ -1,0 +1,112 @@
+"""Nullspace basis of active rows by variable elimination (paper eq. 22).
+
+For the active rows restricted to the remaining variables, ``A N``, a
+column-pivoted QR ``A N P = Q [R T; 0 0]`` gives the basis
+
+    ``Z = P [-R^{-1} T; I]``,
+
+whose lower identity block makes projections cheap. Rows are normalised before
+the factorisation so that the rank decision does not depend on row scaling.
+The factors are kept (:class:`NullspaceStage`) for the recursive computation
+of Lagrange multipliers (appendix A).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import lapack, solve_triangular
+
+__all__ = ["NullspaceStage", "nullspace_basis"]
+
+
+@dataclass
+class NullspaceStage:
+    """One nullspace update ``N <- N Z`` with the factors that produced it."""
+
+    rows: np.ndarray      # indices (into the caller's row list) of the rows factorised
+    scale: np.ndarray     # norms the factorised rows were divided by
+    qr: np.ndarray        # LAPACK dgeqp3 output (Householder vectors and R)
+    tau: np.ndarray
+    perm: np.ndarray      # column permutation (0-based)
+    rank: int
+    Z: np.ndarray         # (n_r, n_r - rank)
+
+    def solve_transposed(self, y: np.ndarray) -> np.ndarray:
+        """Least-squares multipliers ``mu`` of ``(A N)^T mu = y``.
+
+        Returns multipliers of the original (unnormalised) rows listed in
+        ``rows``; dependent rows get zero.
+        """
+        m = self.qr.shape[0]
+        r = self.rank
+        mu = np.zeros(m)
+        if r:
+            # (A N P)^T = [R T]^T Q^T  ->  R1^T (Q^T mu)[:r] = (P^T y)[:r]
+            top = solve_triangular(self.qr[:r, :r], y[self.perm[:r]], trans="T", lower=False)
+            c = np.zeros((m, 1))
+            c[:r, 0] = top
+            k = self.tau.size
+            cq, _, info = lapack.dormqr("L", "N", self.qr[:, :k], self.tau, c, 64)
+            mu = cq[:, 0]
+        return mu / self.scale
+
+    def particular_solution(self, rhs: np.ndarray) -> np.ndarray:
+        """A solution ``z`` of ``(A N) z = rhs`` on the factorised rows (basic solution).
+
+        ``rhs`` has one entry per row given to :func:`nullspace_basis`.
+        """
+        nr = self.Z.shape[0]
+        r = self.rank
+        c = (rhs[self.rows] / self.scale)[:, None]
+        k = self.tau.size
+        qtc, _, info = lapack.dormqr("L", "T", self.qr[:, :k], self.tau, c, 64)
+        z = np.zeros(nr)
+        z[self.perm[:r]] = solve_triangular(self.qr[:r, :r], qtc[:r, 0], lower=False)
+        return z
+
+
+def nullspace_basis(AN: np.ndarray, row_norms: np.ndarray, rank_tol: float) -> NullspaceStage | None:
+    """Nullspace basis of the projected active rows ``AN`` (shape ``(m, n_r)``).
+
+    Parameters
+    ----------
+    AN : numpy.ndarray
+        Active rows projected on the remaining variables.
+    row_norms : numpy.ndarray
+        Norms of the same rows before projection; a projected row much smaller
+        than its original norm is already implied by the active set (dropped).
+    rank_tol : float
+        Relative threshold on ``|R_ii| / |R_00|``.
+
+    Returns
+    -------
+    NullspaceStage or None
+        None when no row adds to the rank (``Z`` would be the identity).
+    """
+    m, nr = AN.shape
+    if m == 0 or nr == 0:
+        return None
+    pn = np.sqrt(np.einsum("ij,ij->i", AN, AN))
+    keep = np.flatnonzero(pn > rank_tol * np.maximum(row_norms, 1e-300) * 1e2)
+    if keep.size == 0:
+        return None
+    scale = pn[keep]
+    An = AN[keep] / scale[:, None]
+    qr, jpvt, tau, _, info = lapack.dgeqp3(An)
+    if info != 0:  # pragma: no cover - LAPACK argument error
+        raise RuntimeError(f"dgeqp3 failed with info={info}")
+    perm = jpvt - 1
+    k = min(keep.size, nr)
+    diag = np.abs(np.diag(qr[:k, :k]))
+    rank = int(np.sum(diag > rank_tol * diag[0])) if k and diag[0] > 0 else 0
+    if rank == 0:
+        return None
+    Z = np.zeros((nr, nr - rank))
+    if nr > rank:
+        R1 = qr[:rank, :rank]
+        T = qr[:rank, rank:nr]
+        Z[perm[:rank]] = -solve_triangular(R1, T, lower=False)
+        Z[perm[rank:], np.arange(nr - rank)] = 1.0
+    return NullspaceStage(rows=keep, scale=scale, qr=qr, tau=tau, perm=perm, rank=rank, Z=Z)

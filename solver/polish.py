@@ -1,0 +1,104 @@
+"""Active-set refinement of an interior point (an addition to the paper).
+
+Near the end of a level's interior-point iterations the slack / multiplier
+pairs already tell which rows act: hard rows with ``w < lam`` are saturated,
+elastic rows with ``lam > w`` are violated. Given that guess, the level's
+problem is an equality-constrained least-squares problem
+
+    ``min ||E z + r_eq0||^2 + ||A_V z + r0_V||^2  s.t.  A_S z + r0_S = 0``
+
+solved exactly by the same nullspace method (pivoted QR). The candidate is
+accepted only if it satisfies every KKT condition of the level's convex problem
+(primal feasibility of all other rows, the violated rows still violated, and
+non-negative multipliers of the saturated rows); it is then the level's exact
+optimum, to rounding. Otherwise the interior-point iterations go on.
+
+Why: with saturated rows the IPM's normal equations grow weights ``lam / w``
+without bound and the stationarity residual stalls well above ``1e-12`` (the
+failure mode of the C++ reference on problems where lower levels push against
+higher-level bounds). The refined point does not depend on those weights and
+lets the level stop as soon as its active set is identified.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .nullspace import nullspace_basis
+
+__all__ = ["PolishedPoint", "polish_level"]
+
+
+@dataclass
+class PolishedPoint:
+    z: np.ndarray
+    r_eq: np.ndarray
+    r: np.ndarray
+    w: np.ndarray
+    lam: np.ndarray
+    kkt_norm: float
+
+
+def polish_level(E, r_eq0, A, r0, gamma, row_scale, w, lam, options) -> PolishedPoint | None:
+    """Try to turn an interior point into the exact optimum of the level.
+
+    Parameters are those of :func:`solver.ipm.solve_level` plus the current
+    slacks ``w`` and multipliers ``lam``. Returns None when the guessed active
+    set fails the KKT check.
+    """
+    nr = E.shape[1]
+    elastic = gamma > 0.0
+    sat = ~elastic & (w < lam)
+    viol = elastic & (lam > w)
+    S = np.flatnonzero(sat)
+    V = np.flatnonzero(viol)
+    O = np.vstack((E, A[V]))
+    o0 = np.concatenate((r_eq0, r0[V]))
+    C = A[S]
+    c0 = r0[S]
+    z = np.zeros(nr)
+    Z = None
+    stage = nullspace_basis(C, np.ones(S.size), options.rank_tol) if S.size else None
+    if stage is not None:
+        z = stage.particular_solution(-c0)
+        Z = stage.Z
+    if Z is None:
+        Z = np.eye(nr)
+    if Z.shape[1] and O.shape[0]:
+        OZ = O @ Z
+        y = scipy.linalg.lstsq(OZ, -(O @ z + o0), lapack_driver="gelsy",
+                               cond=options.rank_tol, check_finite=False)[0]
+        z = z + Z @ y
+    r = A @ z + r0
+    r_eq = E @ z + r_eq0
+    # KKT check of the level's convex problem
+    scale = row_scale + np.abs(r0)
+    feas_tol = 1e-9 * scale
+    if np.any(r[~sat & ~viol] < -feas_tol[~sat & ~viol]):
+        return None
+    if np.any(r[V] > feas_tol[V]):
+        return None
+    if S.size and np.any(np.abs(r[S]) > feas_tol[S]):
+        return None  # saturated rows inconsistent
+    grad = E.T @ r_eq + A[V].T @ r[V]
+    lam_new = np.zeros(A.shape[0])
+    if S.size:
+        if stage is None:
+            lam_S = np.zeros(S.size)
+        else:
+            lam_S = np.zeros(S.size)
+            lam_S[stage.rows] = stage.solve_transposed(grad)
+        if np.any(lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S)))):
+            return None
+        lam_new[S] = np.maximum(lam_S, 0.0)
+    stat = grad - A[S].T @ lam_new[S]
+    stat_n = float(np.max(np.abs(stat), initial=0.0))
+    gscale = 1.0 + float(np.max(np.abs(grad), initial=0.0))
+    if stat_n > 1e-8 * gscale:
+        return None
+    w_new = np.where(sat, 0.0, np.maximum(r, 0.0))
+    lam_new[V] = -np.minimum(r[V], 0.0)
+    return PolishedPoint(z=z, r_eq=r_eq, r=r, w=w_new, lam=lam_new, kkt_norm=stat_n)
