@@ -119,7 +119,7 @@ def solve_level(E, r_eq0, A, r0, gamma, row_scale, linear, options) -> LevelIPMR
         if options.polish and mi and (last or (compn < options.polish_trigger
                                               and compn < 0.1 * last_try)):
             last_try = compn
-            pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, w, lam, options)
+            pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, w, lam, options)
             if pp is not None:
                 return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
                                       iterations=iterations, kkt_norm=pp.kkt_norm,

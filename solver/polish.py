@@ -42,11 +42,11 @@ class PolishedPoint:
     kkt_norm: float
 
 
-def polish_level(E, r_eq0, A, r0, gamma, row_scale, w, lam, options) -> PolishedPoint | None:
+def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options) -> PolishedPoint | None:
     """Try to turn an interior point into the exact optimum of the level.
 
     Parameters are those of :func:`solver.ipm.solve_level` plus the current
-    slacks ``w`` and multipliers ``lam``. Returns None when the guessed active
+    point ``z0``, slacks ``w`` and multipliers ``lam``. Returns None when the guessed active
     set fails the KKT check.
     """
     nr = E.shape[1]
@@ -59,11 +59,13 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, w, lam, options) -> Polished
     o0 = np.concatenate((r_eq0, r0[V]))
     C = A[S]
     c0 = r0[S]
-    z = np.zeros(nr)
+    # correct the interior point z0 by a small step: the level's rows do not
+    # determine every direction, and the free ones must stay where the IPM kept them
+    z = z0.copy()
     Z = None
     stage = nullspace_basis(C, np.ones(S.size), options.rank_tol) if S.size else None
     if stage is not None:
-        z = stage.particular_solution(-c0)
+        z += stage.particular_solution(-(C @ z0 + c0))
         Z = stage.Z
     if Z is None:
         Z = np.eye(nr)
@@ -71,7 +73,7 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, w, lam, options) -> Polished
         OZ = O @ Z
         y = scipy.linalg.lstsq(OZ, -(O @ z + o0), lapack_driver="gelsy",
                                cond=options.rank_tol, check_finite=False)[0]
-        z = z + Z @ y
+        z += Z @ y
     r = A @ z + r0
     r_eq = E @ z + r_eq0
     # KKT check of the level's convex problem
