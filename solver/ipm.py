@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from .polish import polish_level
 
@@ -50,7 +51,7 @@ def _max_step(x: np.ndarray, dx: np.ndarray) -> float:
     return float(np.min(-x[neg] / dx[neg]))
 
 
-def solve_level(E, r_eq0, A, r0, gamma, row_scale, linear, options) -> LevelIPMResult:
+def solve_level(E, r_eq0, A, r0, gamma, row_scale, linear, options, fixed=None) -> LevelIPMResult:
     """Run the interior-point method of one level.
 
     Parameters
@@ -70,6 +71,9 @@ def solve_level(E, r_eq0, A, r0, gamma, row_scale, linear, options) -> LevelIPMR
     linear : NormalForm or LeastSquaresForm
         Newton-system solver.
     options : Options
+    fixed : (ma, nr) array, optional
+        Rows every step must leave unchanged (the Schur form's active rows);
+        used by the active-set refinement.
 
     Returns
     -------
@@ -99,6 +103,7 @@ def solve_level(E, r_eq0, A, r0, gamma, row_scale, linear, options) -> LevelIPMR
     kkt = np.inf
     converged = False
     last_try = np.inf
+    has_fixed = fixed is not None and fixed.shape[0] > 0
     for it in range(options.max_iter + 1):
         g_eq = E.T @ r_eq if r_eq.size else np.zeros(nr)
         g_in = A.T @ lam
@@ -112,6 +117,11 @@ def solve_level(E, r_eq0, A, r0, gamma, row_scale, linear, options) -> LevelIPMR
         stat_scale = 1.0 + max(float(np.max(np.abs(g_eq), initial=0.0)),
                                float(np.max(np.abs(g_in), initial=0.0)))
         prim_scale = 1.0 + float(np.max(np.abs(r), initial=0.0))
+        if has_fixed and prim <= tol * prim_scale and compn <= tol_c:
+            # explicit active rows (Schur form): stationarity up to their multipliers
+            lam_f = scipy.linalg.lstsq(fixed.T, Kx, lapack_driver="gelsy", check_finite=False)[0]
+            stat = float(np.max(np.abs(Kx - fixed.T @ lam_f), initial=0.0))
+            kkt = max(stat, prim, compn)
         if stat <= tol * stat_scale and prim <= tol * prim_scale and compn <= tol_c:
             converged = True
             break
@@ -119,7 +129,7 @@ def solve_level(E, r_eq0, A, r0, gamma, row_scale, linear, options) -> LevelIPMR
         if options.polish and mi and (last or (compn < options.polish_trigger
                                               and compn < 0.1 * last_try)):
             last_try = compn
-            pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, w, lam, options)
+            pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, w, lam, options, fixed)
             if pp is not None:
                 return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
                                       iterations=iterations, kkt_norm=pp.kkt_norm,

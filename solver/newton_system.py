@@ -94,3 +94,52 @@ class LeastSquaresForm:
         qtc, _, info = lapack.dormqr("L", "T", self.qr[:, :k], self.tau, -c, 64)
         dz[self.perm[:r]] = solve_triangular(self.qr[:r, :r], qtc[:r, 0], lower=False)
         return dz
+
+
+class SchurForm:
+    """Schur normal form (IPM-snf): two factorisations, no nullspace.
+
+    Solves ``C dx - A_act^T dlam = r1``, ``A_act dx = 0`` with
+    ``C = E^T E + A^T diag(d) A`` by ``dx = C^{-1}(r1 + A_act^T dlam)`` and
+    ``(A_act C^{-1} A_act^T) dlam = -A_act C^{-1} r1`` (paper eq. (19), IPM-snf).
+    """
+
+    name = "snf"
+
+    def __init__(self, A_act: np.ndarray, regularization: float):
+        self.A_act = A_act
+        self.C = NormalForm(regularization)
+        self.reg = regularization
+
+    def factor(self, E: np.ndarray, A: np.ndarray, d: np.ndarray) -> None:
+        self.C.factor(E, A, d)
+        ma = self.A_act.shape[0]
+        if ma:
+            Y = self._cinv(self.A_act.T)
+            S = self.A_act @ Y
+            s = np.sqrt(np.diag(S))
+            s[s == 0.0] = 1.0
+            S /= s[:, None]
+            S /= s[None, :]
+            S[np.arange(ma), np.arange(ma)] += self.reg
+            c, info = lapack.dpotrf(S, lower=0, clean=0, overwrite_a=1)
+            if info != 0:
+                raise np.linalg.LinAlgError("Schur complement could not be factorised")
+            self.Y, self.S, self.ss = Y, c, s
+
+    def _cinv(self, rhs: np.ndarray) -> np.ndarray:
+        s = self.C.s
+        scaled = rhs / (s[:, None] if rhs.ndim == 2 else s)
+        y, info = lapack.dpotrs(self.C.chol, scaled, lower=0)
+        return y / (s[:, None] if rhs.ndim == 2 else s)
+
+    def solve(self, r_eq: np.ndarray, q: np.ndarray, d: np.ndarray) -> np.ndarray:
+        r1 = -(self.C.A.T @ q)
+        if r_eq.size:
+            r1 -= self.C.E.T @ r_eq
+        u = self._cinv(r1)
+        if self.A_act.shape[0] == 0:
+            return u
+        rhs = -(self.A_act @ u) / self.ss
+        dl, info = lapack.dpotrs(self.S, rhs, lower=0)
+        return u + self.Y @ (dl / self.ss)

@@ -10,8 +10,7 @@ import numpy as np
 from .active_set import InactiveSet
 from .ipm import solve_level
 from .level import Level, validate_levels
-from .newton_system import LeastSquaresForm, NormalForm
-from .nullspace import NullspaceStage, nullspace_basis
+from .subspace import NullspaceSubspace, SchurSubspace
 from .options import METHODS, Options
 from .result import LevelMultipliers, LevelResult, Result
 from .standard_form import SRC_BOUND, SRC_EQ, SRC_IN, StandardLevel, standardize
@@ -23,11 +22,6 @@ log = logging.getLogger(__name__)
 
 def _row_norms(A: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("ij,ij->i", A, A))
-
-
-def choose_method(n_r: int, m_inactive: int, m_eq: int, m_in: int) -> str:
-    """The paper's rule (28): least-squares form when ``n_r > 3/5 (m_I + m_E + m_I_l)``."""
-    return "ls" if n_r > 0.6 * (m_inactive + m_eq + m_in) else "nf"
 
 
 def solve(levels: list[Level], method: str = "auto", options: Options | None = None,
@@ -64,105 +58,84 @@ def solve(levels: list[Level], method: str = "auto", options: Options | None = N
     levels, n = validate_levels(levels, n)
     std = [standardize(lvl, n) for lvl in levels]
     sizes = [(lvl.n_eq, lvl.n_in, n if lvl.x_lb is not None else 0) for lvl in levels]
-    if method == "snf":
-        from .snf import solve_snf
-
-        x, infos, mults = solve_snf(std, n, options, sizes)
-    else:
-        x, infos, mults = _solve_nullspace(std, n, method, options, sizes)
+    x, infos, mults = _solve_levels(std, n, method, options, sizes)
     return _make_result(levels, std, x, infos, mults, options, time.perf_counter() - t_start)
 
 
-class _Stage:
-    """A nullspace update together with what is needed for multipliers."""
-
-    def __init__(self, ns: NullspaceStage, rows_A: np.ndarray, owner: list, N_before):
-        self.ns = ns
-        self.A = rows_A[ns.rows]           # original rows (un-normalised) actually factorised
-        self.owner = [owner[i] for i in ns.rows]  # (level, src, idx, sign) per row
-        self.N_before = N_before
-
-
-def _solve_nullspace(std: list[StandardLevel], n: int, method: str, options: Options, sizes):
+def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Options, sizes):
+    """Algorithm 1: levels in order, IPM, then active-set assembly (section 3.3)."""
     x = np.zeros(n)
-    N = np.eye(n)
+    want_mult = options.multipliers
+    if method == "snf":
+        space = SchurSubspace(n, options)
+    else:
+        space = NullspaceSubspace(n, options, method, keep_stages=want_mult)
     inactive = InactiveSet(n)
     xi = options.activation_threshold
-    want_mult = options.multipliers
-    stages: list[_Stage] = []
     infos, mults = [], []
-    normal = NormalForm(options.regularization)
-    lsq = LeastSquaresForm(options.rank_tol)
     for k, sl in enumerate(std):
         t0 = time.perf_counter()
-        nr = N.shape[1]
+        nr = space.n_free
         info = {"iterations": 0, "kkt": 0.0, "n_remaining": nr, "method": "skipped",
                 "status": "skipped", "active_e": np.zeros(0, dtype=int),
                 "active_g": np.zeros(0, dtype=int), "n_virtual": 0}
         if nr == 0 or (sl.me == 0 and sl.mi == 0):
-            infos.append(info)
             info["time"] = time.perf_counter() - t0
+            infos.append(info)
             if want_mult:
                 mults.append(None)
             continue
         # project this level and the inactive set on the remaining variables
-        Ep = sl.E @ N
-        r_eq0 = sl.E @ x - sl.e
         if inactive.m:
-            Hp = inactive.A @ N
+            Hp = space.project(inactive.A)
             # rows the active set already fixes cannot move: they stay satisfied
             frozen = _row_norms(Hp) <= 1e-12
             if np.any(frozen):
                 inactive.remove(frozen)
                 Hp = Hp[~frozen]
         else:
-            Hp = np.zeros((0, nr))
-        Gp = sl.G @ N
-        A = np.vstack((Gp, Hp))
-        r0 = np.concatenate((sl.G @ x - sl.g, inactive.A @ x - inactive.b))
+            Hp = np.zeros((0, space.project(np.zeros((0, n))).shape[1]))
         mi, mh = sl.mi, inactive.m
+        A = np.vstack((space.project(sl.G), Hp))
+        r0 = np.concatenate((sl.G @ x - sl.g, inactive.A @ x - inactive.b))
         gamma = np.concatenate((np.ones(mi), np.zeros(mh)))
         g_norm = _row_norms(sl.G)
         row_scale = np.concatenate((np.where(g_norm > 0, g_norm, 1.0), np.ones(mh)))
-        form = method if method != "auto" else choose_method(nr, mh, sl.me, mi)
-        linear = normal if form == "nf" else lsq
-        res = solve_level(Ep, r_eq0, A, r0, gamma, row_scale, linear, options)
-        x = x + N @ res.z
-        info.update(iterations=res.iterations, kkt=res.kkt_norm, method=form,
+        linear = space.linear_solver(mh, sl.me, mi)
+        res = solve_level(space.project(sl.E), sl.E @ x - sl.e, A, r0, gamma, row_scale,
+                          linear, options, fixed=space.fixed_rows())
+        x = x + space.lift(res.z)
+        info.update(iterations=res.iterations, kkt=res.kkt_norm, method=linear.name,
                     status="converged" if res.converged else "max_iter")
         if not res.converged:
             log.debug("level %d stopped at the iteration cap (kkt %.3g)", k + 1, res.kkt_norm)
         w_g, lam_g = res.w[:mi], res.lam[:mi]
         w_h, lam_h = res.w[mi:], res.lam[mi:]
-
         if want_mult:
-            # level objective gradient and the inactive rows' share of it
-            v = -lam_g
-            y = sl.E.T @ res.r_eq + sl.G.T @ v - inactive.A.T @ lam_h
-            mults.append(level_multipliers(k, y, inactive, lam_h, stages, sizes))
+            # level objective gradient (v = -lam_g is the violation) minus the inactive rows' share
+            y = sl.E.T @ res.r_eq - sl.G.T @ lam_g - inactive.A.T @ lam_h
+            mults.append(level_multipliers(k, y, inactive, lam_h, space, sizes))
 
-        # 1. virtual level: saturated inactive rows with significant multipliers
+        # 1. virtual level: saturated inactive rows with significant multipliers (23)
         act_h = (w_h < xi) & (lam_h > xi)
         if np.any(act_h):
-            rows = inactive.A[act_h]
             # a stored row is side * a / scale: its multiplier acts on a with side / scale
             owner = [(int(a), int(b), int(c), float(sd / sc)) for a, b, c, sd, sc in zip(
                 inactive.level[act_h], inactive.src[act_h], inactive.idx[act_h],
                 inactive.side[act_h], inactive.scale[act_h])]
-            N = _update(N, rows, np.ones(rows.shape[0]), owner, stages, options, want_mult)
+            space.add_active(inactive.A[act_h], np.ones(int(act_h.sum())), owner)
             inactive.remove(act_h)
             info["n_virtual"] = int(np.count_nonzero(act_h))
-        # 2. the level's own active set: equalities and violated inequalities
+        # 2. the level's own active set: equalities and violated inequalities (24)
         viol = (w_g < xi * row_scale[:mi]) & (lam_g > xi * row_scale[:mi])
         rows = np.vstack((sl.E, sl.G[viol]))
-        if rows.shape[0] and N.shape[1]:
-            owner = [(k, int(s), int(i), 1.0) for s, i in zip(sl.e_src, sl.e_idx)]
-            owner += [(k, int(s), int(i), float(sd)) for s, i, sd in zip(
-                sl.g_src[viol], sl.g_idx[viol], sl.g_side[viol])]
-            N = _update(N, rows, _row_norms(rows), owner, stages, options, want_mult)
+        owner = [(k, int(s), int(i), 1.0) for s, i in zip(sl.e_src, sl.e_idx)]
+        owner += [(k, int(s), int(i), float(sd)) for s, i, sd in zip(
+            sl.g_src[viol], sl.g_idx[viol], sl.g_side[viol])]
+        space.add_active(rows, _row_norms(rows), owner)
         info["active_e"] = np.arange(sl.me)
         info["active_g"] = np.flatnonzero(viol)
-        # 3. satisfied inequalities join the inactive set
+        # 3. satisfied inequalities join the inactive set (bounds merge)
         sat = ~viol
         inactive.add(k, sl.G[sat], sl.g[sat], sl.g_src[sat], sl.g_idx[sat], sl.g_side[sat])
         info["time"] = time.perf_counter() - t0
@@ -170,21 +143,10 @@ def _solve_nullspace(std: list[StandardLevel], n: int, method: str, options: Opt
     return x, infos, (mults if want_mult else None)
 
 
-def _update(N, rows, norms, owner, stages, options, want_mult):
-    """Nullspace update ``N <- N Z`` for the active ``rows``."""
-    ns = nullspace_basis(rows @ N, norms, options.rank_tol)
-    if ns is None:
-        return N
-    if want_mult:
-        stages.append(_Stage(ns, rows, owner, N))
-    return N @ ns.Z
+def level_multipliers(k, y, inactive, lam_h, space, sizes) -> LevelMultipliers:
+    """Multipliers of level ``k``: inactive rows from the IPM, active rows from ``space``.
 
-
-def level_multipliers(k, y, inactive, lam_h, stages, sizes) -> LevelMultipliers:
-    """Multipliers of level ``k`` by the recursion (A4) over the nullspace stages.
-
-    ``y`` is the level's objective gradient; ``stages`` the nullspace updates of
-    the levels above, applied from the last to the first.
+    ``y`` is the level's objective gradient minus the inactive rows' share.
     """
     out = LevelMultipliers(eq=[np.zeros(s[0]) for s in sizes[:k]],
                            inequality=[np.zeros(s[1]) for s in sizes[:k]],
@@ -194,11 +156,8 @@ def level_multipliers(k, y, inactive, lam_h, stages, sizes) -> LevelMultipliers:
     for i in np.flatnonzero(lam_h):
         blocks[int(inactive.src[i])][int(inactive.level[i])][int(inactive.idx[i])] += (
             inactive.side[i] * lam_h[i] / inactive.scale[i])
-    for st in reversed(stages):
-        mu = st.ns.solve_transposed(st.N_before.T @ y)
-        y = y - st.A.T @ mu
-        for (level, src, idx, sign), val in zip(st.owner, mu):
-            blocks[src][level][idx] += sign * val
+    for (level, src, idx, sign), val in space.active_multipliers(y):
+        blocks[src][level][idx] += sign * val
     return out
 
 

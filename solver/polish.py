@@ -42,11 +42,13 @@ class PolishedPoint:
     kkt_norm: float
 
 
-def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options) -> PolishedPoint | None:
+def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
+                 fixed=None) -> PolishedPoint | None:
     """Try to turn an interior point into the exact optimum of the level.
 
     Parameters are those of :func:`solver.ipm.solve_level` plus the current
-    point ``z0``, slacks ``w`` and multipliers ``lam``. Returns None when the guessed active
+    point ``z0``, slacks ``w`` and multipliers ``lam``; ``fixed`` rows must not
+    change (explicit active rows of the Schur form). Returns None when the guessed active
     set fails the KKT check.
     """
     nr = E.shape[1]
@@ -57,13 +59,18 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options) -> Poli
     V = np.flatnonzero(viol)
     O = np.vstack((E, A[V]))
     o0 = np.concatenate((r_eq0, r0[V]))
-    C = A[S]
-    c0 = r0[S]
+    nf = 0 if fixed is None else fixed.shape[0]
+    if nf:
+        C = np.vstack((fixed, A[S]))
+        c0 = np.concatenate((-(fixed @ z0), r0[S]))
+    else:
+        C = A[S]
+        c0 = r0[S]
     # correct the interior point z0 by a small step: the level's rows do not
     # determine every direction, and the free ones must stay where the IPM kept them
     z = z0.copy()
     Z = None
-    stage = nullspace_basis(C, np.ones(S.size), options.rank_tol) if S.size else None
+    stage = nullspace_basis(C, np.ones(C.shape[0]), options.rank_tol) if C.shape[0] else None
     if stage is not None:
         z += stage.particular_solution(-(C @ z0 + c0))
         Z = stage.Z
@@ -87,16 +94,17 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options) -> Poli
         return None  # saturated rows inconsistent
     grad = E.T @ r_eq + A[V].T @ r[V]
     lam_new = np.zeros(A.shape[0])
+    lam_C = np.zeros(C.shape[0])
+    if stage is not None:
+        lam_C[stage.rows] = stage.solve_transposed(grad)
+    lam_S = lam_C[nf:]
     if S.size:
-        if stage is None:
-            lam_S = np.zeros(S.size)
-        else:
-            lam_S = np.zeros(S.size)
-            lam_S[stage.rows] = stage.solve_transposed(grad)
         if np.any(lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S)))):
             return None
         lam_new[S] = np.maximum(lam_S, 0.0)
     stat = grad - A[S].T @ lam_new[S]
+    if nf:
+        stat -= fixed.T @ lam_C[:nf]
     stat_n = float(np.max(np.abs(stat), initial=0.0))
     gscale = 1.0 + float(np.max(np.abs(grad), initial=0.0))
     if stat_n > 1e-8 * gscale:

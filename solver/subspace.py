@@ -1,0 +1,145 @@
+"""How the active constraints of higher levels are kept while solving a level.
+
+* :class:`NullspaceSubspace` (NIPM-HLSP): variable elimination. The accumulated
+  basis ``N`` spans the steps that leave every active row unchanged; each level
+  is solved for ``z`` in ``x = x0 + N z`` (paper eqs. (20), (22)).
+* :class:`SchurSubspace` (IPM-snf, the paper's baseline): no elimination. The
+  active rows stay explicit constraints ``A_A dx = 0`` of every Newton step,
+  solved through the Schur complement ``A_A C^{-1} A_A^T`` (two factorisations).
+
+Both record, per active row, its origin ``(level, block, index, sign)`` so that
+multipliers can be reported on the user's rows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+from scipy.linalg import lapack
+
+from .newton_system import LeastSquaresForm, NormalForm, SchurForm
+from .nullspace import NullspaceStage, nullspace_basis
+
+__all__ = ["NullspaceSubspace", "SchurSubspace", "choose_method"]
+
+
+def choose_method(n_r: int, m_inactive: int, m_eq: int, m_in: int) -> str:
+    """The paper's rule (28): least-squares form when ``n_r > 3/5 (m_I + m_E + m_I_l)``."""
+    return "ls" if n_r > 0.6 * (m_inactive + m_eq + m_in) else "nf"
+
+
+class _Stage:
+    """A nullspace update with what the multiplier recursion (A4) needs."""
+
+    def __init__(self, ns: NullspaceStage, rows: np.ndarray, owner: list, N_before: np.ndarray):
+        self.ns = ns
+        self.A = rows[ns.rows]
+        self.owner = [owner[i] for i in ns.rows]
+        self.N_before = N_before
+
+
+class NullspaceSubspace:
+    """Accumulated nullspace basis ``N`` of the active rows (NIPM-HLSP)."""
+
+    def __init__(self, n: int, options, method: str, keep_stages: bool):
+        self.N = np.eye(n)
+        self.options = options
+        self.method = method
+        self.keep_stages = keep_stages
+        self.stages: list[_Stage] = []
+        self._nf = NormalForm(options.regularization)
+        self._ls = LeastSquaresForm(options.rank_tol)
+
+    @property
+    def n_free(self) -> int:
+        return self.N.shape[1]
+
+    def project(self, M: np.ndarray) -> np.ndarray:
+        return M @ self.N
+
+    def lift(self, z: np.ndarray) -> np.ndarray:
+        return self.N @ z
+
+    def fixed_rows(self) -> np.ndarray:
+        """Rows the Newton steps must keep unchanged, in the projected space (none)."""
+        return np.zeros((0, self.n_free))
+
+    def linear_solver(self, m_inactive: int, m_eq: int, m_in: int):
+        form = self.method
+        if form == "auto":
+            form = choose_method(self.n_free, m_inactive, m_eq, m_in)
+        return self._nf if form == "nf" else self._ls
+
+    def add_active(self, rows: np.ndarray, norms: np.ndarray, owner: list) -> None:
+        """Nullspace update ``N <- N Z`` for newly active ``rows``."""
+        if rows.shape[0] == 0 or self.n_free == 0:
+            return
+        ns = nullspace_basis(rows @ self.N, norms, self.options.rank_tol)
+        if ns is None:
+            return
+        if self.keep_stages:
+            self.stages.append(_Stage(ns, rows, owner, self.N))
+        self.N = self.N @ ns.Z
+
+    def active_multipliers(self, y: np.ndarray):
+        """Multipliers of the active rows for the gradient share ``y`` (recursion (A4)).
+
+        Yields ``(owner, value)`` pairs, last stage first.
+        """
+        for st in reversed(self.stages):
+            mu = st.ns.solve_transposed(st.N_before.T @ y)
+            y = y - st.A.T @ mu
+            yield from zip(st.owner, mu)
+
+
+class SchurSubspace:
+    """Explicit active rows for the Schur normal form (IPM-snf)."""
+
+    def __init__(self, n: int, options):
+        self.n = n
+        self.options = options
+        self.A_act = np.zeros((0, n))
+        self.owner: list = []
+        self.rank = 0
+
+    @property
+    def n_free(self) -> int:
+        return self.n - self.rank
+
+    def project(self, M: np.ndarray) -> np.ndarray:
+        return M
+
+    def lift(self, z: np.ndarray) -> np.ndarray:
+        return z
+
+    def fixed_rows(self) -> np.ndarray:
+        return self.A_act
+
+    def linear_solver(self, m_inactive: int, m_eq: int, m_in: int):
+        return SchurForm(self.A_act, self.options.regularization)
+
+    def add_active(self, rows: np.ndarray, norms: np.ndarray, owner: list) -> None:
+        """Append the rows that are independent of the active ones (pivoted QR)."""
+        if rows.shape[0] == 0 or self.n_free == 0:
+            return
+        nz = norms > 0
+        cand = np.vstack((self.A_act, rows[nz] / norms[nz, None]))
+        cand_owner = self.owner + [o for o, keep in zip(owner, nz) if keep]
+        scale = np.concatenate((np.ones(self.A_act.shape[0]), norms[nz]))
+        # rows already kept come first; pivoting keeps an independent subset
+        qr, jpvt, tau, _, info = lapack.dgeqp3(cand.T.copy())
+        k = tau.size
+        diag = np.abs(np.diag(qr[:k, :k]))
+        rank = int(np.sum(diag > self.options.rank_tol * diag[0])) if k and diag[0] > 0 else 0
+        sel = np.sort(jpvt[:rank] - 1)
+        self.A_act = cand[sel]
+        # a normalised row's multiplier acts on the original row divided by its norm
+        self.owner = [cand_owner[i] if i < len(self.owner) else
+                      (*cand_owner[i][:3], cand_owner[i][3] / scale[i]) for i in sel]
+        self.rank = rank
+
+    def active_multipliers(self, y: np.ndarray):
+        if not self.owner:
+            return iter(())
+        mu = scipy.linalg.lstsq(self.A_act.T, y, lapack_driver="gelsy", check_finite=False)[0]
+        return zip(self.owner, mu)
