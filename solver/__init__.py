@@ -8,5 +8,7 @@ from .level import Level
 from .nipm import solve
 from .options import Options
 from .result import LevelMultipliers, LevelResult, Result
+from .threads import single_blas_thread
 
-__all__ = ["Level", "Options", "Result", "LevelResult", "LevelMultipliers", "solve"]
+__all__ = ["Level", "Options", "Result", "LevelResult", "LevelMultipliers", "solve",
+           "single_blas_thread"]

@@ -89,7 +89,7 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
         if inactive.m:
             Hp = space.project(inactive.A)
             # rows the active set already fixes cannot move: they stay satisfied
-            frozen = _row_norms(Hp) <= 1e-12
+            frozen = ~np.any(Hp, axis=1)
             if np.any(frozen):
                 inactive.remove(frozen)
                 Hp = Hp[~frozen]

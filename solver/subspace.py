@@ -22,6 +22,9 @@ from .nullspace import NullspaceStage, nullspace_basis
 
 __all__ = ["NullspaceSubspace", "SchurSubspace", "choose_method"]
 
+#: relative size below which a projected row counts as rounding noise
+NOISE = 1e-11
+
 
 def choose_method(n_r: int, m_inactive: int, m_eq: int, m_in: int) -> str:
     """The paper's rule (28): least-squares form when ``n_r > 3/5 (m_I + m_E + m_I_l)``."""
@@ -55,7 +58,16 @@ class NullspaceSubspace:
         return self.N.shape[1]
 
     def project(self, M: np.ndarray) -> np.ndarray:
-        return M @ self.N
+        """Rows ``M N``; rows the active set already determines become exactly zero.
+
+        A row in the span of the active rows projects to rounding noise; left in,
+        the equilibrated Newton system would amplify that noise into huge steps.
+        """
+        P = M @ self.N
+        if P.shape[0] and P.shape[1] and self.N.shape[1] < self.N.shape[0]:
+            noise = NOISE * np.sqrt(np.einsum("ij,ij->i", M, M)) * max(1.0, float(np.abs(self.N).max()))
+            P[np.sqrt(np.einsum("ij,ij->i", P, P)) <= noise] = 0.0
+        return P
 
     def lift(self, z: np.ndarray) -> np.ndarray:
         return self.N @ z
