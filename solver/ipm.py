@@ -45,13 +45,15 @@ class LevelIPMResult:
 
 
 def _max_step(x: np.ndarray, dx: np.ndarray) -> float:
-    neg = dx < 0.0
-    if not np.any(neg):
+    """Largest ``a`` with ``x + a dx >= 0`` (``x > 0``), ``inf`` when unbounded."""
+    if x.size == 0:
         return np.inf
-    return float(np.min(-x[neg] / dx[neg]))
+    worst = float(np.min(dx / x))
+    return np.inf if worst >= 0.0 else -1.0 / worst
 
 
-def solve_level(E, r_eq0, A, r0, gamma, row_scale, linear, options, fixed=None) -> LevelIPMResult:
+def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
+                fixed=None) -> LevelIPMResult:
     """Run the interior-point method of one level.
 
     Parameters
@@ -64,8 +66,9 @@ def solve_level(E, r_eq0, A, r0, gamma, row_scale, linear, options, fixed=None) 
         Projected inequality rows (``r = A z + r0 >= 0``).
     r0 : (mi,) array
         Inequality values at the start point.
-    gamma : (mi,) array
-        1.0 for the level's own (elastic) rows, 0.0 for hard rows of higher levels.
+    n_elastic : int
+        The first ``n_elastic`` rows are the level's own (elastic) rows, the
+        others hard rows of higher levels.
     row_scale : (mi,) array
         Norm of each inequality row (scales the complementarity test).
     linear : NormalForm or LeastSquaresForm
@@ -80,21 +83,24 @@ def solve_level(E, r_eq0, A, r0, gamma, row_scale, linear, options, fixed=None) 
     LevelIPMResult
     """
     nr = E.shape[1]
+    me = E.shape[0]
     mi = A.shape[0]
+    ne = n_elastic  # rows [0, ne) are elastic, [ne, mi) hard
     z = np.zeros(nr)
     r_eq = r_eq0.copy()
     r = r0.copy()
-    elastic = gamma > 0.0
-    hard = ~elastic
-    n_el = int(np.count_nonzero(elastic))
-    n_hd = mi - n_el
-    s2 = np.where(elastic, row_scale ** 2, 1.0)
+    gamma = np.zeros(mi)
+    gamma[:ne] = 1.0
+    inv_s2 = np.ones(mi)
+    inv_s2[:ne] = 1.0 / row_scale[:ne] ** 2
 
     # starting point: elastic rows are primal feasible by construction
     # (r = max(r,0) - max(-r,0)); hard rows start at their current value.
     delta = np.maximum(row_scale, 1e-8)
-    w = np.where(elastic, np.maximum(r, 0.0) + delta, np.maximum(r, delta))
-    lam = np.where(elastic, np.maximum(-r, 0.0) + delta, delta)
+    w = np.maximum(r, delta)
+    w[:ne] = np.maximum(r[:ne], 0.0) + delta[:ne]
+    lam = delta.copy()
+    lam[:ne] += np.maximum(-r[:ne], 0.0)
 
     tol = options.tol
     tol_c = options.tol_complementarity
@@ -104,19 +110,27 @@ def solve_level(E, r_eq0, A, r0, gamma, row_scale, linear, options, fixed=None) 
     converged = False
     last_try = np.inf
     has_fixed = fixed is not None and fixed.shape[0] > 0
+    linear.begin(E, A)
+    g_eq = np.zeros(nr)
     for it in range(options.max_iter + 1):
-        g_eq = E.T @ r_eq if r_eq.size else np.zeros(nr)
+        if me:
+            g_eq = E.T @ r_eq
         g_in = A.T @ lam
         Kx = g_eq - g_in
-        Kp = r - w + gamma * lam
-        comp = lam * w
-        stat = float(np.max(np.abs(Kx), initial=0.0))
-        prim = float(np.max(np.abs(Kp), initial=0.0))
-        compn = float(np.max(comp / s2, initial=0.0))
+        stat = float(np.max(np.abs(Kx))) if nr else 0.0
+        stat_scale = 1.0 + max(float(np.max(np.abs(g_eq))) if nr else 0.0,
+                               float(np.max(np.abs(g_in))) if nr else 0.0)
+        if mi:
+            Kp = r - w + gamma * lam
+            comp = lam * w
+            prim = float(np.max(np.abs(Kp)))
+            compn = float(np.max(comp * inv_s2))
+            prim_scale = 1.0 + float(np.max(np.abs(r)))
+        else:
+            Kp = comp = r
+            prim = compn = 0.0
+            prim_scale = 1.0
         kkt = max(stat, prim, compn)
-        stat_scale = 1.0 + max(float(np.max(np.abs(g_eq), initial=0.0)),
-                               float(np.max(np.abs(g_in), initial=0.0)))
-        prim_scale = 1.0 + float(np.max(np.abs(r), initial=0.0))
         if has_fixed and prim <= tol * prim_scale and compn <= tol_c:
             # explicit active rows (Schur form): stationarity up to their multipliers
             lam_f = scipy.linalg.lstsq(fixed.T, Kx, lapack_driver="gelsy", check_finite=False)[0]
@@ -139,38 +153,38 @@ def solve_level(E, r_eq0, A, r0, gamma, row_scale, linear, options, fixed=None) 
         iterations += 1
         denom = w + gamma * lam
         d = lam / denom
-        linear.factor(E, A, d)
+        linear.factor(d)
 
-        # predictor (affine scaling, sigma = 0)
-        Kc = comp
-        q = -lam + (Kc + lam * Kp) / denom
+        # predictor (affine scaling, sigma = 0): (Kc + lam Kp) with Kc = comp
+        base = comp + lam * Kp
+        q = (base / denom) - lam
         dz = linear.solve(r_eq, q, d)
         t = A @ dz
-        dlam = -(Kc + lam * Kp + lam * t) / denom
+        dlam = -(base + lam * t) / denom
         dw = t + gamma * dlam + Kp
-        a_aff = min(1.0, _max_step(w, dw), _max_step(lam, dlam))
-
-        tau = np.zeros(mi)
         if mi:
+            a_aff = min(1.0, _max_step(w, dw), _max_step(lam, dlam))
             w_aff = w + a_aff * dw
             l_aff = lam + a_aff * dlam
-            for mask, cnt in ((elastic, n_el), (hard, n_hd)):
-                if cnt:
-                    mu = float(np.dot(lam[mask], w[mask])) / cnt
-                    mu_aff = float(np.dot(l_aff[mask], w_aff[mask])) / cnt
-                    sigma = (mu_aff / mu) ** 3 if mu > 0 else 0.0
-                    tau[mask] = min(sigma, 1.0) * mu
-            # corrector
-            Kc = comp + dlam * dw - tau
-            q = -lam + (Kc + lam * Kp) / denom
+            tau = np.empty(mi)
+            for lo, hi in ((0, ne), (ne, mi)):
+                if hi > lo:
+                    mu = float(lam[lo:hi] @ w[lo:hi])
+                    mu_aff = float(l_aff[lo:hi] @ w_aff[lo:hi])
+                    sigma = min((mu_aff / mu) ** 3, 1.0) if mu > 0 else 0.0
+                    tau[lo:hi] = sigma * mu / (hi - lo)
+            # corrector: Kc = comp + dlam_aff dw_aff - sigma mu
+            base += dlam * dw - tau
+            q = (base / denom) - lam
             dz = linear.solve(r_eq, q, d)
             t = A @ dz
-            dlam = -(Kc + lam * Kp + lam * t) / denom
+            dlam = -(base + lam * t) / denom
             dw = t + gamma * dlam + Kp
-        alpha = min(1.0, ftb * _max_step(w, dw), ftb * _max_step(lam, dlam))
-
+            alpha = min(1.0, ftb * _max_step(w, dw), ftb * _max_step(lam, dlam))
+        else:
+            alpha = 1.0
         z += alpha * dz
-        if r_eq.size:
+        if me:
             r_eq += alpha * (E @ dz)
         r += alpha * t
         w += alpha * dw

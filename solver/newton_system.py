@@ -31,37 +31,50 @@ class NormalForm:
     def __init__(self, regularization: float):
         self.reg = regularization
 
-    def factor(self, E: np.ndarray, A: np.ndarray, d: np.ndarray) -> None:
-        """Factor ``E^T E + A^T diag(d) A`` (rows scaled by ``sqrt(d)``)."""
+    def begin(self, E: np.ndarray, A: np.ndarray) -> None:
+        """Set the level's rows; ``E^T E`` and the work arrays are made once per level."""
         self.E, self.A = E, A
-        B = A * np.sqrt(d)[:, None]
-        M = B.T @ B
-        if E.shape[0]:
-            M += E.T @ E
+        nr = E.shape[1]
+        self.EtE = E.T @ E if E.shape[0] else np.zeros((nr, nr))
+        self.B = np.empty(A.shape)
+        self.M = np.empty((nr, nr))
+        self.diag = np.arange(nr)
+
+    def factor(self, d: np.ndarray) -> None:
+        """Factor ``E^T E + A^T diag(d) A`` (rows scaled by ``sqrt(d)``, then one product)."""
+        B, M = self.B, self.M
+        np.multiply(self.A, np.sqrt(d)[:, None], out=B)
+        np.matmul(B.T, B, out=M)
+        M += self.EtE
         s = np.sqrt(np.diag(M))
         s[s == 0.0] = 1.0
-        M /= s[:, None]
-        M /= s[None, :]
+        inv = 1.0 / s
+        M *= inv[:, None]
+        M *= inv[None, :]
         reg = self.reg
-        nr = M.shape[0]
-        idx = np.arange(nr)
         for _ in range(8):
             Mr = M.copy()
-            Mr[idx, idx] += reg
-            c, info = lapack.dpotrf(Mr, lower=0, clean=0, overwrite_a=1)
+            Mr[self.diag, self.diag] += reg
+            # M is symmetric: hand LAPACK the Fortran-ordered transpose, no copy
+            c, info = lapack.dpotrf(Mr.T, lower=0, clean=0, overwrite_a=1)
             if info == 0:
                 break
             reg = max(reg * 1e3, 1e-14)
         else:  # pragma: no cover - equilibrated PSD matrix with reg ~1e10 always factors
             raise np.linalg.LinAlgError("normal equations could not be factorised")
-        self.chol, self.s = c, s
+        self.chol, self.inv = c, inv
 
     def solve(self, r_eq: np.ndarray, q: np.ndarray, d: np.ndarray) -> np.ndarray:
-        rhs = -(self.A.T @ q)
+        rhs = self.A.T @ q
         if r_eq.size:
-            rhs -= self.E.T @ r_eq
-        y, info = lapack.dpotrs(self.chol, rhs / self.s, lower=0)
-        return y / self.s
+            rhs += self.E.T @ r_eq
+        y, info = lapack.dpotrs(self.chol, rhs * self.inv, lower=0)
+        return -(y * self.inv)
+
+    def solve_many(self, rhs: np.ndarray) -> np.ndarray:
+        """``M^{-1} rhs`` for a matrix of right-hand sides."""
+        y, info = lapack.dpotrs(self.chol, rhs * self.inv[:, None], lower=0)
+        return y * self.inv[:, None]
 
 
 class LeastSquaresForm:
@@ -72,16 +85,25 @@ class LeastSquaresForm:
     def __init__(self, rank_tol: float):
         self.rank_tol = rank_tol
 
-    def factor(self, E: np.ndarray, A: np.ndarray, d: np.ndarray) -> None:
+    def begin(self, E: np.ndarray, A: np.ndarray) -> None:
+        self.E, self.A = E, A
+        self.me = E.shape[0]
+        nr = E.shape[1]
+        self.B = np.empty((self.me + A.shape[0], nr), order="F")
+        self.lwork = max(1, 2 * nr + (nr + 1) * 32)
+
+    def factor(self, d: np.ndarray) -> None:
         """Column-pivoted QR of ``[E; sqrt(d) A]``."""
         self.sd = np.sqrt(d)
-        B = np.vstack((E, A * self.sd[:, None]))
-        qr, jpvt, tau, _, info = lapack.dgeqp3(B)
+        B = self.B
+        B[: self.me] = self.E
+        np.multiply(self.A, self.sd[:, None], out=B[self.me:])
+        qr, jpvt, tau, _, info = lapack.dgeqp3(B, lwork=self.lwork, overwrite_a=1)
         k = tau.size
         diag = np.abs(np.diag(qr[:k, :k]))
         self.rank = int(np.sum(diag > self.rank_tol * diag[0])) if k and diag[0] > 0 else 0
         self.qr, self.tau, self.perm = qr, tau, jpvt - 1
-        self.me = E.shape[0]
+        self.R = qr[: self.rank, : self.rank]
 
     def solve(self, r_eq: np.ndarray, q: np.ndarray, d: np.ndarray) -> np.ndarray:
         nr = self.qr.shape[1]
@@ -89,11 +111,12 @@ class LeastSquaresForm:
         r = self.rank
         if r == 0:
             return dz
-        c = np.concatenate((r_eq, q / self.sd))[:, None]
+        c = np.concatenate((r_eq, q / self.sd))
         k = self.tau.size
-        qtc, _, info = lapack.dormqr("L", "T", self.qr[:, :k], self.tau, -c, 64)
-        dz[self.perm[:r]] = solve_triangular(self.qr[:r, :r], qtc[:r, 0], lower=False)
-        return dz
+        qtc, _, info = lapack.dormqr("L", "T", self.qr[:, :k], self.tau, c[:, None], 64,
+                                     overwrite_c=1)
+        dz[self.perm[:r]] = solve_triangular(self.R, qtc[:r, 0], lower=False, check_finite=False)
+        return -dz
 
 
 class SchurForm:
@@ -111,11 +134,14 @@ class SchurForm:
         self.C = NormalForm(regularization)
         self.reg = regularization
 
-    def factor(self, E: np.ndarray, A: np.ndarray, d: np.ndarray) -> None:
-        self.C.factor(E, A, d)
+    def begin(self, E: np.ndarray, A: np.ndarray) -> None:
+        self.C.begin(E, A)
+
+    def factor(self, d: np.ndarray) -> None:
+        self.C.factor(d)
         ma = self.A_act.shape[0]
         if ma:
-            Y = self._cinv(self.A_act.T)
+            Y = self.C.solve_many(self.A_act.T)
             S = self.A_act @ Y
             s = np.sqrt(np.diag(S))
             s[s == 0.0] = 1.0
@@ -127,17 +153,8 @@ class SchurForm:
                 raise np.linalg.LinAlgError("Schur complement could not be factorised")
             self.Y, self.S, self.ss = Y, c, s
 
-    def _cinv(self, rhs: np.ndarray) -> np.ndarray:
-        s = self.C.s
-        scaled = rhs / (s[:, None] if rhs.ndim == 2 else s)
-        y, info = lapack.dpotrs(self.C.chol, scaled, lower=0)
-        return y / (s[:, None] if rhs.ndim == 2 else s)
-
     def solve(self, r_eq: np.ndarray, q: np.ndarray, d: np.ndarray) -> np.ndarray:
-        r1 = -(self.C.A.T @ q)
-        if r_eq.size:
-            r1 -= self.C.E.T @ r_eq
-        u = self._cinv(r1)
+        u = self.C.solve(r_eq, q, d)  # C^{-1} r1
         if self.A_act.shape[0] == 0:
             return u
         rhs = -(self.A_act @ u) / self.ss

@@ -98,11 +98,10 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
         mi, mh = sl.mi, inactive.m
         A = np.vstack((space.project(sl.G), Hp))
         r0 = np.concatenate((sl.G @ x - sl.g, inactive.A @ x - inactive.b))
-        gamma = np.concatenate((np.ones(mi), np.zeros(mh)))
         g_norm = _row_norms(sl.G)
         row_scale = np.concatenate((np.where(g_norm > 0, g_norm, 1.0), np.ones(mh)))
         linear = space.linear_solver(mh, sl.me, mi)
-        res = solve_level(space.project(sl.E), sl.E @ x - sl.e, A, r0, gamma, row_scale,
+        res = solve_level(space.project(sl.E), sl.E @ x - sl.e, A, r0, mi, row_scale,
                           linear, options, fixed=space.fixed_rows())
         x = x + space.lift(res.z)
         info.update(iterations=res.iterations, kkt=res.kkt_norm, method=linear.name,
