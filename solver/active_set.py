@@ -18,14 +18,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from .standard_form import SRC_BOUND
+
 __all__ = ["InactiveSet"]
 
 
 class InactiveSet:
-    """Rows ``a x >= b`` of higher levels kept feasible by the barrier."""
+    """Rows ``a x >= b`` of higher levels kept feasible by the barrier.
 
-    def __init__(self, n: int):
-        self.A = np.zeros((0, n))
+    Rows live in a preallocated buffer (``capacity`` rows) so that adding and
+    removing rows does not allocate large arrays at every level.
+    """
+
+    def __init__(self, n: int, capacity: int):
+        self._A = np.empty((max(capacity, 1), n))
+        self._spare = np.empty_like(self._A)
+        self.m = 0
         self.b = np.zeros(0)
         # origin: level, source block, row / variable index, side (+1 lower, -1 upper)
         self.level = np.zeros(0, dtype=int)
@@ -36,20 +44,19 @@ class InactiveSet:
         self._bound_slot: dict[tuple[int, int], int] = {}
 
     @property
-    def m(self) -> int:
-        return self.b.size
+    def A(self) -> np.ndarray:
+        """The stored (normalised) rows, shape ``(m, n)``."""
+        return self._A[: self.m]
 
     def remove(self, mask: np.ndarray) -> None:
         """Drop the rows where ``mask`` is true."""
-        keep = ~mask
-        self.A, self.b = self.A[keep], self.b[keep]
+        keep = np.flatnonzero(~mask)
+        np.take(self._A[: self.m], keep, axis=0, out=self._spare[: keep.size])
+        self._A, self._spare = self._spare, self._A
+        self.m = keep.size
+        self.b = self.b[keep]
         self.level, self.src, self.idx = self.level[keep], self.src[keep], self.idx[keep]
         self.side, self.scale = self.side[keep], self.scale[keep]
-        self._rebuild_slots()
-
-    def _rebuild_slots(self) -> None:
-        from .standard_form import SRC_BOUND
-
         self._bound_slot = {
             (int(i), int(s)): k
             for k, (i, s) in enumerate(zip(self.idx, self.side))
@@ -59,12 +66,10 @@ class InactiveSet:
     def add(self, level: int, G: np.ndarray, g: np.ndarray, src: np.ndarray,
             idx: np.ndarray, side: np.ndarray) -> None:
         """Add satisfied rows of ``level``; bounds on the same variable and side merge."""
-        from .standard_form import SRC_BOUND
-
         if g.size == 0:
             return
         norms = np.sqrt(np.einsum("ij,ij->i", G, G))
-        new = np.ones(g.size, dtype=bool)
+        new = norms > 0.0  # a zero row that is satisfied stays satisfied: nothing to keep
         for k in np.flatnonzero(src == SRC_BOUND):
             slot = self._bound_slot.get((int(idx[k]), int(side[k])))
             if slot is not None:
@@ -72,13 +77,12 @@ class InactiveSet:
                 if g[k] > self.b[slot]:  # tighter bound wins
                     self.b[slot] = g[k]
                     self.level[slot] = level
-        zero = norms == 0.0
-        new &= ~zero  # a zero row that is satisfied stays satisfied: nothing to keep
-        if not np.any(new):
-            return
         sel = np.flatnonzero(new)
+        if sel.size == 0:
+            return
         start = self.m
-        self.A = np.vstack((self.A, G[sel] / norms[sel, None]))
+        np.divide(G[sel], norms[sel, None], out=self._A[start:start + sel.size])
+        self.m += sel.size
         self.b = np.concatenate((self.b, g[sel] / norms[sel]))
         self.level = np.concatenate((self.level, np.full(sel.size, level)))
         self.src = np.concatenate((self.src, src[sel]))

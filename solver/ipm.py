@@ -95,12 +95,15 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
     inv_s2[:ne] = 1.0 / row_scale[:ne] ** 2
 
     # starting point: elastic rows are primal feasible by construction
-    # (r = max(r,0) - max(-r,0)); hard rows start at their current value.
+    # (r = max(r,0) - max(-r,0)), shifted by a tenth of their norm; hard rows
+    # start at their current value with unit multipliers (a weaker start for
+    # them leaves the barrier too weak when the level pushes: measured on the
+    # case set, 0.1 / 1 needs 451 iterations, 1 / 1 655, 1 / 0.1 fails cases).
     delta = np.maximum(row_scale, 1e-8)
     w = np.maximum(r, delta)
-    w[:ne] = np.maximum(r[:ne], 0.0) + delta[:ne]
+    w[:ne] = np.maximum(r[:ne], 0.0) + 0.1 * delta[:ne]
     lam = delta.copy()
-    lam[:ne] += np.maximum(-r[:ne], 0.0)
+    lam[:ne] = 0.1 * delta[:ne] + np.maximum(-r[:ne], 0.0)
 
     tol = options.tol
     tol_c = options.tol_complementarity

@@ -46,19 +46,23 @@ class NormalForm:
         np.multiply(self.A, np.sqrt(d)[:, None], out=B)
         np.matmul(B.T, B, out=M)
         M += self.EtE
-        s = np.sqrt(np.diag(M))
+        s = np.sqrt(M.diagonal())
         s[s == 0.0] = 1.0
         inv = 1.0 / s
-        M *= inv[:, None]
-        M *= inv[None, :]
+        M *= np.outer(inv, inv)
         reg = self.reg
+        diag = M.reshape(-1)[:: M.shape[0] + 1]
         for _ in range(8):
-            Mr = M.copy()
-            Mr[self.diag, self.diag] += reg
+            diag += reg
             # M is symmetric: hand LAPACK the Fortran-ordered transpose, no copy
-            c, info = lapack.dpotrf(Mr.T, lower=0, clean=0, overwrite_a=1)
+            c, info = lapack.dpotrf(M.T, lower=0, clean=0, overwrite_a=1)
             if info == 0:
                 break
+            # rebuild the destroyed matrix and retry with more regularisation
+            np.matmul(B.T, B, out=M)
+            M += self.EtE
+            M *= np.outer(inv, inv)
+            diag = M.reshape(-1)[:: M.shape[0] + 1]
             reg = max(reg * 1e3, 1e-14)
         else:  # pragma: no cover - equilibrated PSD matrix with reg ~1e10 always factors
             raise np.linalg.LinAlgError("normal equations could not be factorised")

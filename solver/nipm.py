@@ -70,7 +70,9 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
         space = SchurSubspace(n, options)
     else:
         space = NullspaceSubspace(n, options, method, keep_stages=want_mult)
-    inactive = InactiveSet(n)
+    capacity = sum(sl.mi for sl in std)
+    inactive = InactiveSet(n, capacity)
+    work = np.empty(capacity * n)  # projected inequality rows of the current level
     xi = options.activation_threshold
     infos, mults = [], []
     for k, sl in enumerate(std):
@@ -86,6 +88,7 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
                 mults.append(None)
             continue
         # project this level and the inactive set on the remaining variables
+        mi = sl.mi
         if inactive.m:
             Hp = space.project(inactive.A)
             # rows the active set already fixes cannot move: they stay satisfied
@@ -93,10 +96,11 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
             if np.any(frozen):
                 inactive.remove(frozen)
                 Hp = Hp[~frozen]
-        else:
-            Hp = np.zeros((0, space.project(np.zeros((0, n))).shape[1]))
-        mi, mh = sl.mi, inactive.m
-        A = np.vstack((space.project(sl.G), Hp))
+        mh = inactive.m
+        A = work[: (mi + mh) * nr].reshape(mi + mh, nr)
+        A[:mi] = space.project(sl.G)
+        if mh:
+            A[mi:] = Hp
         r0 = np.concatenate((sl.G @ x - sl.g, inactive.A @ x - inactive.b))
         g_norm = _row_norms(sl.G)
         row_scale = np.concatenate((np.where(g_norm > 0, g_norm, 1.0), np.ones(mh)))

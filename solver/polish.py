@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 
 from .nullspace import nullspace_basis
 
@@ -42,6 +43,21 @@ class PolishedPoint:
     kkt_norm: float
 
 
+def _nonnegative_multipliers(C: np.ndarray, grad: np.ndarray, lam: np.ndarray,
+                             where: np.ndarray) -> bool:
+    """Set ``lam[where]`` to non-negative multipliers with ``C^T lam[where] = grad``.
+
+    Dependent saturated rows (more of them than free directions) have many
+    multiplier vectors; the basic one from the QR may be negative where a
+    non-negative one exists. NNLS finds it, or proves there is none.
+    """
+    sol, res = scipy.optimize.nnls(C.T, grad, maxiter=20 * C.shape[0])
+    if res > 1e-8 * (1.0 + float(np.linalg.norm(grad))):
+        return False
+    lam[where] = sol
+    return True
+
+
 def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
                  fixed=None) -> PolishedPoint | None:
     """Try to turn an interior point into the exact optimum of the level.
@@ -53,7 +69,8 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     """
     nr = E.shape[1]
     elastic = gamma > 0.0
-    sat = ~elastic & (w < lam)
+    # clearly saturated only: degenerate rows (w and lam vanishing together) stay inequalities
+    sat = ~elastic & (w < 1e-2 * lam)
     viol = elastic & (lam > w)
     S = np.flatnonzero(sat)
     V = np.flatnonzero(viol)
@@ -90,8 +107,8 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         return None
     if np.any(r[V] > feas_tol[V]):
         return None
-    if S.size and np.any(np.abs(r[S]) > feas_tol[S]):
-        return None  # saturated rows inconsistent
+    if S.size and np.any(r[S] < -feas_tol[S]):
+        return None  # dependent saturated rows the others push past their bound
     grad = E.T @ r_eq + A[V].T @ r[V]
     lam_new = np.zeros(A.shape[0])
     lam_C = np.zeros(C.shape[0])
@@ -100,7 +117,11 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     lam_S = lam_C[nf:]
     if S.size:
         if np.any(lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S)))):
-            return None
+            # only rows that are on their bound may carry a multiplier
+            on = np.abs(r[S]) <= feas_tol[S]
+            lam_S[~on] = 0.0
+            if nf or not _nonnegative_multipliers(C[on], grad, lam_S, on):
+                return None
         lam_new[S] = np.maximum(lam_S, 0.0)
     stat = grad - A[S].T @ lam_new[S]
     if nf:
@@ -109,6 +130,7 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     gscale = 1.0 + float(np.max(np.abs(grad), initial=0.0))
     if stat_n > 1e-8 * gscale:
         return None
-    w_new = np.where(sat, 0.0, np.maximum(r, 0.0))
+    w_new = np.maximum(r, 0.0)
+    w_new[S[r[S] <= feas_tol[S]]] = 0.0
     lam_new[V] = -np.minimum(r[V], 0.0)
     return PolishedPoint(z=z, r_eq=r_eq, r=r, w=w_new, lam=lam_new, kkt_norm=stat_n)
