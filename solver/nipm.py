@@ -97,7 +97,8 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
                 inactive.remove(frozen)
                 Hp = Hp[~frozen]
         mh = inactive.m
-        A = work[: (mi + mh) * nr].reshape(mi + mh, nr)
+        nc = space.n_cols
+        A = work[: (mi + mh) * nc].reshape(mi + mh, nc)
         A[:mi] = space.project(sl.G)
         if mh:
             A[mi:] = Hp

@@ -55,6 +55,12 @@ class NullspaceSubspace:
 
     @property
     def n_free(self) -> int:
+        """Remaining variables (``n_r``)."""
+        return self.N.shape[1]
+
+    @property
+    def n_cols(self) -> int:
+        """Columns of projected rows."""
         return self.N.shape[1]
 
     def project(self, M: np.ndarray) -> np.ndarray:
@@ -117,6 +123,10 @@ class SchurSubspace:
     @property
     def n_free(self) -> int:
         return self.n - self.rank
+
+    @property
+    def n_cols(self) -> int:
+        return self.n
 
     def project(self, M: np.ndarray) -> np.ndarray:
         return M
