@@ -24,8 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-
+from .nullspace import lstsq_basic
 from .polish import polish_level
 
 __all__ = ["LevelIPMResult", "solve_level"]
@@ -100,10 +99,16 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
     # them leaves the barrier too weak when the level pushes: measured on the
     # case set, 0.1 / 1 needs 451 iterations, 1 / 1 655, 1 / 0.1 fails cases).
     delta = np.maximum(row_scale, 1e-8)
-    w = np.maximum(r, delta)
+    # slacks and multipliers share one buffer (one step-length test for both)
+    wl = np.empty(2 * mi)
+    w, lam = wl[:mi], wl[mi:]
+    np.maximum(r, delta, out=w)
     w[:ne] = np.maximum(r[:ne], 0.0) + 0.1 * delta[:ne]
-    lam = delta.copy()
+    lam[:] = delta
     lam[:ne] = 0.1 * delta[:ne] + np.maximum(-r[:ne], 0.0)
+    dwl = np.empty(2 * mi)
+    dw, dlam = dwl[:mi], dwl[mi:]
+    groups = [(lo, hi) for lo, hi in ((0, ne), (ne, mi)) if hi > lo]
 
     tol = options.tol
     tol_c = options.tol_complementarity
@@ -114,34 +119,31 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
     last_try = np.inf
     has_fixed = fixed is not None and fixed.shape[0] > 0
     linear.begin(E, A)
-    g_eq = np.zeros(nr)
-    for it in range(options.max_iter + 1):
-        if me:
-            g_eq = E.T @ r_eq
+
+    def kkt_test():
+        """Projected KKT residuals (25)/(26) and whether they pass the tolerances."""
+        g_eq = E.T @ r_eq if me else np.zeros(nr)
         g_in = A.T @ lam
         Kx = g_eq - g_in
-        stat = float(np.max(np.abs(Kx))) if nr else 0.0
-        stat_scale = 1.0 + max(float(np.max(np.abs(g_eq))) if nr else 0.0,
-                               float(np.max(np.abs(g_in))) if nr else 0.0)
-        if mi:
-            Kp = r - w + gamma * lam
-            comp = lam * w
-            prim = float(np.max(np.abs(Kp)))
-            compn = float(np.max(comp * inv_s2))
-            prim_scale = 1.0 + float(np.max(np.abs(r)))
-        else:
-            Kp = comp = r
-            prim = compn = 0.0
-            prim_scale = 1.0
-        kkt = max(stat, prim, compn)
+        stat = float(np.max(np.abs(Kx), initial=0.0))
+        stat_scale = 1.0 + max(float(np.max(np.abs(g_eq), initial=0.0)),
+                               float(np.max(np.abs(g_in), initial=0.0)))
+        prim = float(np.max(np.abs(r - w + gamma * lam), initial=0.0))
+        prim_scale = 1.0 + float(np.max(np.abs(r), initial=0.0))
         if has_fixed and prim <= tol * prim_scale and compn <= tol_c:
             # explicit active rows (Schur form): stationarity up to their multipliers
-            lam_f = scipy.linalg.lstsq(fixed.T, Kx, lapack_driver="gelsy", check_finite=False)[0]
+            lam_f = lstsq_basic(fixed.T, Kx, options.rank_tol)
             stat = float(np.max(np.abs(Kx - fixed.T @ lam_f), initial=0.0))
-            kkt = max(stat, prim, compn)
-        if stat <= tol * stat_scale and prim <= tol * prim_scale and compn <= tol_c:
-            converged = True
-            break
+        ok = stat <= tol * stat_scale and prim <= tol * prim_scale and compn <= tol_c
+        return max(stat, prim, compn), ok
+
+    for it in range(options.max_iter + 1):
+        comp = lam * w
+        compn = float(np.max(comp * inv_s2)) if mi else 0.0
+        if compn <= tol_c:  # the other residuals matter only once this one is small
+            kkt, converged = kkt_test()
+            if converged:
+                break
         last = it == options.max_iter
         if options.polish and mi and (last or (compn < options.polish_trigger
                                               and compn < 0.1 * last_try)):
@@ -152,45 +154,57 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
                                       iterations=iterations, kkt_norm=pp.kkt_norm,
                                       converged=True, polished=True)
         if last:
+            kkt, converged = kkt_test()
             break
         iterations += 1
-        denom = w + gamma * lam
+        Kp = r - w
+        lamg = gamma * lam
+        Kp += lamg
+        denom = w + lamg
         d = lam / denom
         linear.factor(d)
 
         # predictor (affine scaling, sigma = 0): (Kc + lam Kp) with Kc = comp
-        base = comp + lam * Kp
-        q = (base / denom) - lam
+        base = lam * Kp
+        base += comp
+        q = base / denom
+        q -= lam
         dz = linear.solve(r_eq, q, d)
         t = A @ dz
-        dlam = -(base + lam * t) / denom
-        dw = t + gamma * dlam + Kp
+        np.divide(-(base + lam * t), denom, out=dlam)
+        np.add(t, Kp, out=dw)
+        dw += gamma * dlam
         if mi:
-            a_aff = min(1.0, _max_step(w, dw), _max_step(lam, dlam))
-            w_aff = w + a_aff * dw
-            l_aff = lam + a_aff * dlam
-            tau = np.empty(mi)
-            for lo, hi in ((0, ne), (ne, mi)):
-                if hi > lo:
-                    mu = float(lam[lo:hi] @ w[lo:hi])
-                    mu_aff = float(l_aff[lo:hi] @ w_aff[lo:hi])
-                    sigma = min((mu_aff / mu) ** 3, 1.0) if mu > 0 else 0.0
+            a_aff = min(1.0, _max_step(wl, dwl))
+            wl_aff = wl + a_aff * dwl
+            comp_aff = wl_aff[:mi] * wl_aff[mi:]
+            if len(groups) == 1:
+                mu = float(comp.sum())
+                sigma = min((float(comp_aff.sum()) / mu) ** 3, 1.0) if mu > 0 else 0.0
+                tau = sigma * mu / mi
+            else:
+                tau = np.empty(mi)
+                for lo, hi in groups:
+                    mu = float(comp[lo:hi].sum())
+                    sigma = min((float(comp_aff[lo:hi].sum()) / mu) ** 3, 1.0) if mu > 0 else 0.0
                     tau[lo:hi] = sigma * mu / (hi - lo)
             # corrector: Kc = comp + dlam_aff dw_aff - sigma mu
-            base += dlam * dw - tau
-            q = (base / denom) - lam
+            base += dlam * dw
+            base -= tau
+            q = base / denom
+            q -= lam
             dz = linear.solve(r_eq, q, d)
             t = A @ dz
-            dlam = -(base + lam * t) / denom
-            dw = t + gamma * dlam + Kp
-            alpha = min(1.0, ftb * _max_step(w, dw), ftb * _max_step(lam, dlam))
+            np.divide(-(base + lam * t), denom, out=dlam)
+            np.add(t, Kp, out=dw)
+            dw += gamma * dlam
+            alpha = min(1.0, ftb * _max_step(wl, dwl))
         else:
             alpha = 1.0
         z += alpha * dz
         if me:
             r_eq += alpha * (E @ dz)
         r += alpha * t
-        w += alpha * dw
-        lam += alpha * dlam
-    return LevelIPMResult(z=z, r_eq=r_eq, r=r, w=w, lam=lam, iterations=iterations,
-                          kkt_norm=kkt, converged=converged)
+        wl += alpha * dwl
+    return LevelIPMResult(z=z, r_eq=r_eq, r=r, w=w.copy(), lam=lam.copy(),
+                          iterations=iterations, kkt_norm=kkt, converged=converged)

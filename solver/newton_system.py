@@ -18,7 +18,9 @@ One factorisation per Newton iteration serves the predictor and the corrector.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import lapack, solve_triangular
+from scipy.linalg import lapack
+
+from .nullspace import upper_solve
 
 __all__ = ["NormalForm", "LeastSquaresForm"]
 
@@ -119,7 +121,7 @@ class LeastSquaresForm:
         k = self.tau.size
         qtc, _, info = lapack.dormqr("L", "T", self.qr[:, :k], self.tau, c[:, None], 64,
                                      overwrite_c=1)
-        dz[self.perm[:r]] = solve_triangular(self.R, qtc[:r, 0], lower=False, check_finite=False)
+        dz[self.perm[:r]] = upper_solve(self.R, qtc[:r, 0])
         return -dz
 
 

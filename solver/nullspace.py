@@ -16,9 +16,38 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lapack, solve_triangular
+from scipy.linalg import lapack
 
-__all__ = ["NullspaceStage", "nullspace_basis"]
+__all__ = ["NullspaceStage", "nullspace_basis", "upper_solve", "lstsq_basic"]
+
+
+def upper_solve(R: np.ndarray, b: np.ndarray, trans: bool = False) -> np.ndarray:
+    """Solve ``R y = b`` (or ``R^T y = b``) for upper-triangular ``R`` (LAPACK dtrtrs)."""
+    y, info = lapack.dtrtrs(R, b, lower=0, trans=1 if trans else 0)
+    if info < 0:  # pragma: no cover - argument error
+        raise RuntimeError(f"dtrtrs failed with info={info}")
+    return y
+
+
+def lstsq_basic(M: np.ndarray, b: np.ndarray, rank_tol: float) -> np.ndarray:
+    """A basic least-squares solution of ``M y ~ b`` by column-pivoted QR.
+
+    Columns beyond the numerical rank get zero; cheaper than ``scipy.linalg.lstsq``
+    at these sizes.
+    """
+    m, k = M.shape
+    y = np.zeros(k)
+    if m == 0 or k == 0:
+        return y
+    qr, jpvt, tau, _, info = lapack.dgeqp3(M)
+    kk = tau.size
+    diag = np.abs(qr.diagonal()[:kk])
+    rank = int(np.sum(diag > rank_tol * diag[0])) if kk and diag[0] > 0 else 0
+    if rank == 0:
+        return y
+    qtb, _, info = lapack.dormqr("L", "T", qr[:, :kk], tau, b.reshape(-1, 1).astype(float), max(64, 1))
+    y[jpvt[:rank] - 1] = upper_solve(qr[:rank, :rank], qtb[:rank, 0])
+    return y
 
 
 @dataclass
@@ -44,7 +73,7 @@ class NullspaceStage:
         mu = np.zeros(m)
         if r:
             # (A N P)^T = [R T]^T Q^T  ->  R1^T (Q^T mu)[:r] = (P^T y)[:r]
-            top = solve_triangular(self.qr[:r, :r], y[self.perm[:r]], trans="T", lower=False)
+            top = upper_solve(self.qr[:r, :r], y[self.perm[:r]], trans=True)
             c = np.zeros((m, 1))
             c[:r, 0] = top
             k = self.tau.size
@@ -63,7 +92,7 @@ class NullspaceStage:
         k = self.tau.size
         qtc, _, info = lapack.dormqr("L", "T", self.qr[:, :k], self.tau, c, 64)
         z = np.zeros(nr)
-        z[self.perm[:r]] = solve_triangular(self.qr[:r, :r], qtc[:r, 0], lower=False)
+        z[self.perm[:r]] = upper_solve(self.qr[:r, :r], qtc[:r, 0])
         return z
 
 
@@ -107,6 +136,6 @@ def nullspace_basis(AN: np.ndarray, row_norms: np.ndarray, rank_tol: float) -> N
     if nr > rank:
         R1 = qr[:rank, :rank]
         T = qr[:rank, rank:nr]
-        Z[perm[:rank]] = -solve_triangular(R1, T, lower=False)
+        Z[perm[:rank]] = -upper_solve(R1, T)
         Z[perm[rank:], np.arange(nr - rank)] = 1.0
     return NullspaceStage(rows=keep, scale=scale, qr=qr, tau=tau, perm=perm, rank=rank, Z=Z)

@@ -25,10 +25,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 import scipy.optimize
 
-from .nullspace import nullspace_basis
+from .nullspace import lstsq_basic, nullspace_basis
 
 __all__ = ["PolishedPoint", "polish_level"]
 
@@ -95,8 +94,7 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         Z = np.eye(nr)
     if Z.shape[1] and O.shape[0]:
         OZ = O @ Z
-        y = scipy.linalg.lstsq(OZ, -(O @ z + o0), lapack_driver="gelsy",
-                               cond=options.rank_tol, check_finite=False)[0]
+        y = lstsq_basic(OZ, -(O @ z + o0), options.rank_tol)
         z += Z @ y
     r = A @ z + r0
     r_eq = E @ z + r_eq0

@@ -14,11 +14,10 @@ multipliers can be reported on the user's rows.
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 from scipy.linalg import lapack
 
 from .newton_system import LeastSquaresForm, NormalForm, SchurForm
-from .nullspace import NullspaceStage, nullspace_basis
+from .nullspace import NullspaceStage, lstsq_basic, nullspace_basis
 
 __all__ = ["NullspaceSubspace", "SchurSubspace", "choose_method"]
 
@@ -163,5 +162,5 @@ class SchurSubspace:
     def active_multipliers(self, y: np.ndarray):
         if not self.owner:
             return iter(())
-        mu = scipy.linalg.lstsq(self.A_act.T, y, lapack_driver="gelsy", check_finite=False)[0]
+        mu = lstsq_basic(self.A_act.T, y, self.options.rank_tol)
         return zip(self.owner, mu)
