@@ -124,18 +124,18 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
         act_h = (w_h < xi) & (lam_h > xi)
         if np.any(act_h):
             # a stored row is side * a / scale: its multiplier acts on a with side / scale
-            owner = [(int(a), int(b), int(c), float(sd / sc)) for a, b, c, sd, sc in zip(
-                inactive.level[act_h], inactive.src[act_h], inactive.idx[act_h],
-                inactive.side[act_h], inactive.scale[act_h])]
+            owner = np.column_stack((inactive.level[act_h], inactive.src[act_h], inactive.idx[act_h],
+                                     inactive.side[act_h] / inactive.scale[act_h]))
             space.add_active(inactive.A[act_h], np.ones(int(act_h.sum())), owner)
             inactive.remove(act_h)
             info["n_virtual"] = int(np.count_nonzero(act_h))
         # 2. the level's own active set: equalities and violated inequalities (24)
         viol = (w_g < xi * row_scale[:mi]) & (lam_g > xi * row_scale[:mi])
         rows = np.vstack((sl.E, sl.G[viol]))
-        owner = [(k, int(s), int(i), 1.0) for s, i in zip(sl.e_src, sl.e_idx)]
-        owner += [(k, int(s), int(i), float(sd)) for s, i, sd in zip(
-            sl.g_src[viol], sl.g_idx[viol], sl.g_side[viol])]
+        owner = np.column_stack((np.full(rows.shape[0], k),
+                                 np.concatenate((sl.e_src, sl.g_src[viol])),
+                                 np.concatenate((sl.e_idx, sl.g_idx[viol])),
+                                 np.concatenate((np.ones(sl.me), sl.g_side[viol]))))
         space.add_active(rows, _row_norms(rows), owner)
         info["active_e"] = np.arange(sl.me)
         info["active_g"] = np.flatnonzero(viol)
@@ -161,7 +161,7 @@ def level_multipliers(k, y, inactive, lam_h, space, sizes) -> LevelMultipliers:
         blocks[int(inactive.src[i])][int(inactive.level[i])][int(inactive.idx[i])] += (
             inactive.side[i] * lam_h[i] / inactive.scale[i])
     for (level, src, idx, sign), val in space.active_multipliers(y):
-        blocks[src][level][idx] += sign * val
+        blocks[int(src)][int(level)][int(idx)] += sign * val
     return out
 
 

@@ -59,7 +59,7 @@ class Options:
     fraction_to_boundary: float = 0.995
     multipliers: bool = False
     polish: bool = True
-    polish_trigger: float = 1e-3
+    polish_trigger: float = 1e-2
 
     def __post_init__(self) -> None:
         if not isinstance(self.max_iter, int) or self.max_iter < 1:

@@ -57,33 +57,23 @@ def _nonnegative_multipliers(C: np.ndarray, grad: np.ndarray, lam: np.ndarray,
     return True
 
 
-def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
-                 fixed=None) -> PolishedPoint | None:
-    """Try to turn an interior point into the exact optimum of the level.
+def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
+    """``min ||E z + r_eq0||^2 + ||A_V z + r0_V||^2`` s.t. ``A_S z + r0_S = 0`` (and
+    ``fixed (z - z0) = 0``), as a small correction of ``z0`` by the nullspace method.
 
-    Parameters are those of :func:`solver.ipm.solve_level` plus the current
-    point ``z0``, slacks ``w`` and multipliers ``lam``; ``fixed`` rows must not
-    change (explicit active rows of the Schur form). Returns None when the guessed active
-    set fails the KKT check.
+    The level's rows need not determine every direction; the free ones stay where
+    the interior point kept them. Returns ``(z, stage, C)`` with the QR stage of the
+    constraint rows ``C`` (None when there are none).
     """
     nr = E.shape[1]
-    elastic = gamma > 0.0
-    # clearly saturated only: degenerate rows (w and lam vanishing together) stay inequalities
-    sat = ~elastic & (w < 1e-2 * lam)
-    viol = elastic & (lam > w)
-    S = np.flatnonzero(sat)
-    V = np.flatnonzero(viol)
     O = np.vstack((E, A[V]))
     o0 = np.concatenate((r_eq0, r0[V]))
-    nf = 0 if fixed is None else fixed.shape[0]
-    if nf:
+    if fixed is not None and fixed.shape[0]:
         C = np.vstack((fixed, A[S]))
         c0 = np.concatenate((-(fixed @ z0), r0[S]))
     else:
         C = A[S]
         c0 = r0[S]
-    # correct the interior point z0 by a small step: the level's rows do not
-    # determine every direction, and the free ones must stay where the IPM kept them
     z = z0.copy()
     Z = None
     stage = nullspace_basis(C, np.ones(C.shape[0]), options.rank_tol) if C.shape[0] else None
@@ -93,16 +83,41 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     if Z is None:
         Z = np.eye(nr)
     if Z.shape[1] and O.shape[0]:
-        OZ = O @ Z
-        y = lstsq_basic(OZ, -(O @ z + o0), options.rank_tol)
+        y = lstsq_basic(O @ Z, -(O @ z + o0), options.rank_tol)
         z += Z @ y
-    r = A @ z + r0
-    r_eq = E @ z + r_eq0
-    # KKT check of the level's convex problem
-    scale = row_scale + np.abs(r0)
-    feas_tol = 1e-9 * scale
-    if np.any(r[~sat & ~viol] < -feas_tol[~sat & ~viol]):
+    return z, stage, C
+
+
+def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
+                 fixed=None) -> PolishedPoint | None:
+    """Try to turn an interior point into the exact optimum of the level.
+
+    Parameters are those of :func:`solver.ipm.solve_level` plus the current
+    point ``z0``, slacks ``w`` and multipliers ``lam``; ``fixed`` rows must not
+    change (explicit active rows of the Schur form). Returns None when the guessed active
+    set fails the KKT check.
+    """
+    elastic = gamma > 0.0
+    # clearly saturated only: degenerate rows (w and lam vanishing together) stay inequalities
+    sat = ~elastic & (w < 1e-2 * lam)
+    viol = elastic & (lam > w)
+    feas_tol = 1e-9 * (row_scale + np.abs(r0))
+    nf = 0 if fixed is None else fixed.shape[0]
+    for _ in range(3):
+        S = np.flatnonzero(sat)
+        V = np.flatnonzero(viol)
+        z, stage, C = _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options)
+        r = A @ z + r0
+        # KKT check of the level's convex problem: rows outside the guess must hold;
+        # if some do not, they join the guess (a primal active-set step) and we retry
+        broken = ~sat & ~viol & (r < -feas_tol)
+        if not np.any(broken):
+            break
+        sat |= broken & ~elastic
+        viol |= broken & elastic
+    else:
         return None
+    r_eq = E @ z + r_eq0
     if np.any(r[V] > feas_tol[V]):
         return None
     if S.size and np.any(r[S] < -feas_tol[S]):

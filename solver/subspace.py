@@ -7,8 +7,8 @@
   active rows stay explicit constraints ``A_A dx = 0`` of every Newton step,
   solved through the Schur complement ``A_A C^{-1} A_A^T`` (two factorisations).
 
-Both record, per active row, its origin ``(level, block, index, sign)`` so that
-multipliers can be reported on the user's rows.
+Both record, per active row, its origin ``(level, block, index, sign)`` (one
+row of a float array) so that multipliers can be reported on the user's rows.
 """
 
 from __future__ import annotations
@@ -33,10 +33,10 @@ def choose_method(n_r: int, m_inactive: int, m_eq: int, m_in: int) -> str:
 class _Stage:
     """A nullspace update with what the multiplier recursion (A4) needs."""
 
-    def __init__(self, ns: NullspaceStage, rows: np.ndarray, owner: list, N_before: np.ndarray):
+    def __init__(self, ns: NullspaceStage, rows: np.ndarray, owner: np.ndarray, N_before: np.ndarray):
         self.ns = ns
         self.A = rows[ns.rows]
-        self.owner = [owner[i] for i in ns.rows]
+        self.owner = owner[ns.rows]
         self.N_before = N_before
 
 
@@ -87,7 +87,7 @@ class NullspaceSubspace:
             form = choose_method(self.n_free, m_inactive, m_eq, m_in)
         return self._nf if form == "nf" else self._ls
 
-    def add_active(self, rows: np.ndarray, norms: np.ndarray, owner: list) -> None:
+    def add_active(self, rows: np.ndarray, norms: np.ndarray, owner: np.ndarray) -> None:
         """Nullspace update ``N <- N Z`` for newly active ``rows``."""
         if rows.shape[0] == 0 or self.n_free == 0:
             return
@@ -116,7 +116,7 @@ class SchurSubspace:
         self.n = n
         self.options = options
         self.A_act = np.zeros((0, n))
-        self.owner: list = []
+        self.owner = np.zeros((0, 4))
         self.rank = 0
 
     @property
@@ -139,14 +139,16 @@ class SchurSubspace:
     def linear_solver(self, m_inactive: int, m_eq: int, m_in: int):
         return SchurForm(self.A_act, self.options.regularization)
 
-    def add_active(self, rows: np.ndarray, norms: np.ndarray, owner: list) -> None:
+    def add_active(self, rows: np.ndarray, norms: np.ndarray, owner: np.ndarray) -> None:
         """Append the rows that are independent of the active ones (pivoted QR)."""
         if rows.shape[0] == 0 or self.n_free == 0:
             return
         nz = norms > 0
         cand = np.vstack((self.A_act, rows[nz] / norms[nz, None]))
-        cand_owner = self.owner + [o for o, keep in zip(owner, nz) if keep]
-        scale = np.concatenate((np.ones(self.A_act.shape[0]), norms[nz]))
+        new_owner = owner[nz].copy()
+        # a normalised row's multiplier acts on the original row divided by its norm
+        new_owner[:, 3] /= norms[nz]
+        cand_owner = np.vstack((self.owner, new_owner))
         # rows already kept come first; pivoting keeps an independent subset
         qr, jpvt, tau, _, info = lapack.dgeqp3(cand.T.copy())
         k = tau.size
@@ -154,13 +156,11 @@ class SchurSubspace:
         rank = int(np.sum(diag > self.options.rank_tol * diag[0])) if k and diag[0] > 0 else 0
         sel = np.sort(jpvt[:rank] - 1)
         self.A_act = cand[sel]
-        # a normalised row's multiplier acts on the original row divided by its norm
-        self.owner = [cand_owner[i] if i < len(self.owner) else
-                      (*cand_owner[i][:3], cand_owner[i][3] / scale[i]) for i in sel]
+        self.owner = cand_owner[sel]
         self.rank = rank
 
     def active_multipliers(self, y: np.ndarray):
-        if not self.owner:
+        if not self.owner.shape[0]:
             return iter(())
         mu = lstsq_basic(self.A_act.T, y, self.options.rank_tol)
         return zip(self.owner, mu)
