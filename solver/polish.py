@@ -42,9 +42,8 @@ class PolishedPoint:
     kkt_norm: float
 
 
-def _nonnegative_multipliers(C: np.ndarray, grad: np.ndarray, lam: np.ndarray,
-                             where: np.ndarray) -> bool:
-    """Set ``lam[where]`` to non-negative multipliers with ``C^T lam[where] = grad``.
+def _nonnegative_multipliers(C: np.ndarray, grad: np.ndarray, lam: np.ndarray) -> bool:
+    """Set ``lam`` to non-negative multipliers with ``C^T lam = grad`` if they exist.
 
     Dependent saturated rows (more of them than free directions) have many
     multiplier vectors; the basic one from the QR may be negative where a
@@ -53,7 +52,7 @@ def _nonnegative_multipliers(C: np.ndarray, grad: np.ndarray, lam: np.ndarray,
     sol, res = scipy.optimize.nnls(C.T, grad, maxiter=20 * C.shape[0])
     if res > 1e-8 * (1.0 + float(np.linalg.norm(grad))):
         return False
-    lam[where] = sol
+    lam[:] = sol
     return True
 
 
@@ -62,8 +61,7 @@ def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
     ``fixed (z - z0) = 0``), as a small correction of ``z0`` by the nullspace method.
 
     The level's rows need not determine every direction; the free ones stay where
-    the interior point kept them. Returns ``(z, stage, C)`` with the QR stage of the
-    constraint rows ``C`` (None when there are none).
+    the interior point kept them.
     """
     nr = E.shape[1]
     O = np.vstack((E, A[V]))
@@ -85,7 +83,7 @@ def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
     if Z.shape[1] and O.shape[0]:
         y = lstsq_basic(O @ Z, -(O @ z + o0), options.rank_tol)
         z += Z @ y
-    return z, stage, C
+    return z
 
 
 def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
@@ -106,7 +104,7 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     for _ in range(3):
         S = np.flatnonzero(sat)
         V = np.flatnonzero(viol)
-        z, stage, C = _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options)
+        z = _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options)
         r = A @ z + r0
         # KKT check of the level's convex problem: rows outside the guess must hold;
         # if some do not, they join the guess (a primal active-set step) and we retry
@@ -118,27 +116,30 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     else:
         return None
     r_eq = E @ z + r_eq0
+    if nf and np.any(np.abs(fixed @ (z - z0)) > 1e-9 * (1.0 + np.abs(fixed @ z0))):
+        return None  # saturated rows inconsistent with the explicit active rows
     if np.any(r[V] > feas_tol[V]):
         return None
     if S.size and np.any(r[S] < -feas_tol[S]):
         return None  # dependent saturated rows the others push past their bound
     grad = E.T @ r_eq + A[V].T @ r[V]
     lam_new = np.zeros(A.shape[0])
-    lam_C = np.zeros(C.shape[0])
-    if stage is not None:
-        lam_C[stage.rows] = stage.solve_transposed(grad)
-    lam_S = lam_C[nf:]
-    if S.size:
-        if np.any(lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S)))):
-            # only rows that are on their bound may carry a multiplier
-            on = np.abs(r[S]) <= feas_tol[S]
-            lam_S[~on] = 0.0
-            if nf or not _nonnegative_multipliers(C[on], grad, lam_S, on):
+    # complementarity: only rows on their bound may carry a multiplier
+    S = S[np.abs(r[S]) <= feas_tol[S]]
+    lam_F = np.zeros(nf)
+    if nf or S.size:
+        CT = np.vstack((fixed, A[S])).T if nf else A[S].T
+        mult = lstsq_basic(CT, grad, options.rank_tol)
+        lam_F, lam_S = mult[:nf], mult[nf:]
+        if np.any(lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S), initial=0.0))):
+            # dependent rows: the basic multipliers may be negative where
+            # non-negative ones exist (only without fixed rows, whose sign is free)
+            if nf or not _nonnegative_multipliers(A[S], grad, lam_S):
                 return None
         lam_new[S] = np.maximum(lam_S, 0.0)
     stat = grad - A[S].T @ lam_new[S]
     if nf:
-        stat -= fixed.T @ lam_C[:nf]
+        stat -= fixed.T @ lam_F
     stat_n = float(np.max(np.abs(stat), initial=0.0))
     gscale = 1.0 + float(np.max(np.abs(grad), initial=0.0))
     if stat_n > 1e-8 * gscale:
