@@ -90,8 +90,9 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
     r = r0.copy()
     gamma = np.zeros(mi)
     gamma[:ne] = 1.0
-    inv_s2 = np.ones(mi)
-    inv_s2[:ne] = 1.0 / row_scale[:ne] ** 2
+    s2 = np.ones(mi)
+    s2[:ne] = row_scale[:ne] ** 2
+    inv_s2 = 1.0 / s2
 
     # starting point: elastic rows are primal feasible by construction
     # (r = max(r,0) - max(-r,0)), shifted by a tenth of their norm; hard rows
@@ -177,17 +178,16 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         if mi:
             a_aff = min(1.0, _max_step(wl, dwl))
             wl_aff = wl + a_aff * dwl
-            comp_aff = wl_aff[:mi] * wl_aff[mi:]
-            if len(groups) == 1:
-                mu = float(comp.sum())
-                sigma = min((float(comp_aff.sum()) / mu) ** 3, 1.0) if mu > 0 else 0.0
-                tau = sigma * mu / mi
-            else:
-                tau = np.empty(mi)
-                for lo, hi in groups:
-                    mu = float(comp[lo:hi].sum())
-                    sigma = min((float(comp_aff[lo:hi].sum()) / mu) ** 3, 1.0) if mu > 0 else 0.0
-                    tau[lo:hi] = sigma * mu / (hi - lo)
+            # duality measures in row-normalised units, so that rows of very
+            # different norms get centring targets of their own scale
+            comp_aff = wl_aff[:mi] * wl_aff[mi:] * inv_s2
+            comp_n = comp * inv_s2
+            tau = np.empty(mi)
+            for lo, hi in groups:
+                mu = float(comp_n[lo:hi].sum())
+                sigma = min((float(comp_aff[lo:hi].sum()) / mu) ** 3, 1.0) if mu > 0 else 0.0
+                tau[lo:hi] = sigma * mu / (hi - lo)
+            tau *= s2
             # corrector: Kc = comp + dlam_aff dw_aff - sigma mu
             base += dlam * dw
             base -= tau
@@ -206,5 +206,17 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
             r_eq += alpha * (E @ dz)
         r += alpha * t
         wl += alpha * dwl
+    if not converged and ne < mi:
+        # an unconverged iterate may still violate hard rows (infeasible start):
+        # shorten the step so that no higher level ends worse than it started
+        lo = np.minimum(r0[ne:], 0.0)
+        dr = r[ne:] - r0[ne:]
+        bad = r[ne:] < lo
+        if np.any(bad):
+            frac = float(np.min((r0[ne:][bad] - lo[bad]) / -dr[bad]))
+            z *= frac
+            r = A @ z + r0
+            r_eq = E @ z + r_eq0
+            w[ne:] = np.maximum(r[ne:], 0.0)
     return LevelIPMResult(z=z, r_eq=r_eq, r=r, w=w.copy(), lam=lam.copy(),
                           iterations=iterations, kkt_norm=kkt, converged=converged)
