@@ -22,7 +22,8 @@ __all__ = ["Level", "validate_levels"]
 
 def _as_float_array(value, what: str, ndim: int) -> np.ndarray:
     try:
-        arr = np.array(value, dtype=float, copy=True)
+        # no copy when the input already is a float array: the solver never writes to it
+        arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{what}: not numeric data ({exc})") from None
     if ndim == 1 and arr.ndim == 0:
@@ -54,7 +55,8 @@ class Level:
 
     Notes
     -----
-    The arrays are copied and converted to ``float``; inputs are never modified.
+    The arrays are converted to ``float`` (copied only when needed); the solver
+    never modifies them.
     Shapes are checked by :func:`validate_levels` once ``n`` is known.
     """
 

@@ -63,7 +63,6 @@ def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
     The level's rows need not determine every direction; the free ones stay where
     the interior point kept them.
     """
-    nr = E.shape[1]
     O = np.vstack((E, A[V]))
     o0 = np.concatenate((r_eq0, r0[V]))
     if fixed is not None and fixed.shape[0]:
@@ -73,13 +72,13 @@ def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
         C = A[S]
         c0 = r0[S]
     z = z0.copy()
-    Z = None
     stage = nullspace_basis(C, np.ones(C.shape[0]), options.rank_tol) if C.shape[0] else None
-    if stage is not None:
-        z += stage.particular_solution(-(C @ z0 + c0))
-        Z = stage.Z
-    if Z is None:
-        Z = np.eye(nr)
+    if stage is None:
+        if O.shape[0]:
+            z += lstsq_basic(O, -(O @ z + o0), options.rank_tol)
+        return z
+    z += stage.particular_solution(-(C @ z0 + c0))
+    Z = stage.Z
     if Z.shape[1] and O.shape[0]:
         y = lstsq_basic(O @ Z, -(O @ z + o0), options.rank_tol)
         z += Z @ y
