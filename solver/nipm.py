@@ -20,10 +20,6 @@ __all__ = ["solve"]
 log = logging.getLogger(__name__)
 
 
-def _row_norms(A: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.einsum("ij,ij->i", A, A))
-
-
 def solve(levels: list[Level], method: str = "auto", options: Options | None = None,
           n: int | None = None) -> Result:
     """Solve a hierarchical least-squares program.
@@ -87,26 +83,26 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
             if want_mult:
                 mults.append(None)
             continue
-        # project this level and the inactive set on the remaining variables
-        mi = sl.mi
-        if inactive.m:
-            Hp = space.project(inactive.A)
-            # rows the active set already fixes cannot move: they stay satisfied
-            frozen = ~np.any(Hp, axis=1)
-            if np.any(frozen):
-                inactive.remove(frozen)
-                Hp = Hp[~frozen]
+        # project this level and the inactive set on the remaining variables,
+        # straight into the work array: [level rows; inactive rows]
+        mi, nc = sl.mi, space.n_cols
         mh = inactive.m
-        nc = space.n_cols
         A = work[: (mi + mh) * nc].reshape(mi + mh, nc)
-        A[:mi] = space.project(sl.G)
         if mh:
-            A[mi:] = Hp
+            space.project(inactive.A, 1.0, out=A[mi:])
+            # rows the active set already fixes cannot move: they stay satisfied
+            frozen = ~np.any(A[mi:], axis=1)
+            if np.any(frozen):
+                kept = A[mi:][~frozen]
+                inactive.remove(frozen)
+                mh = inactive.m
+                A = work[: (mi + mh) * nc].reshape(mi + mh, nc)
+                A[mi:] = kept
+        space.project(sl.G, sl.g_norm, out=A[:mi])
         r0 = np.concatenate((sl.G @ x - sl.g, inactive.A @ x - inactive.b))
-        g_norm = _row_norms(sl.G)
-        row_scale = np.concatenate((np.where(g_norm > 0, g_norm, 1.0), np.ones(mh)))
+        row_scale = np.concatenate((np.where(sl.g_norm > 0, sl.g_norm, 1.0), np.ones(mh)))
         linear = space.linear_solver(mh, sl.me, mi)
-        res = solve_level(space.project(sl.E), sl.E @ x - sl.e, A, r0, mi, row_scale,
+        res = solve_level(space.project(sl.E, sl.e_norm), sl.E @ x - sl.e, A, r0, mi, row_scale,
                           linear, options, fixed=space.fixed_rows())
         x = x + space.lift(res.z)
         info.update(iterations=res.iterations, kkt=res.kkt_norm, method=linear.name,
@@ -136,7 +132,7 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
                                  np.concatenate((sl.e_src, sl.g_src[viol])),
                                  np.concatenate((sl.e_idx, sl.g_idx[viol])),
                                  np.concatenate((np.ones(sl.me), sl.g_side[viol]))))
-        space.add_active(rows, _row_norms(rows), owner)
+        space.add_active(rows, np.concatenate((sl.e_norm, sl.g_norm[viol])), owner)
         info["active_e"] = np.arange(sl.me)
         info["active_g"] = np.flatnonzero(viol)
         # 3. satisfied inequalities join the inactive set (bounds merge)

@@ -40,6 +40,12 @@ class StandardLevel:
     g_src: np.ndarray    # (mi,) SRC_IN or SRC_BOUND
     g_idx: np.ndarray    # (mi,) row or variable index
     g_side: np.ndarray   # (mi,) +1: lower side (a x >= lo), -1: upper side (-a x >= -up)
+    e_norm: np.ndarray = None  # row norms of E
+    g_norm: np.ndarray = None  # row norms of G
+
+    def __post_init__(self) -> None:
+        self.e_norm = np.sqrt(np.einsum("ij,ij->i", self.E, self.E))
+        self.g_norm = np.sqrt(np.einsum("ij,ij->i", self.G, self.G))
 
     @property
     def me(self) -> int:

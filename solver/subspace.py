@@ -49,6 +49,7 @@ class NullspaceSubspace:
         self.method = method
         self.keep_stages = keep_stages
         self.stages: list[_Stage] = []
+        self._n_scale = 1.0  # max(1, max |N_ij|), for the projection noise level
         self._nf = NormalForm(options.regularization)
         self._ls = LeastSquaresForm(options.rank_tol)
 
@@ -62,15 +63,20 @@ class NullspaceSubspace:
         """Columns of projected rows."""
         return self.N.shape[1]
 
-    def project(self, M: np.ndarray) -> np.ndarray:
+    def project(self, M: np.ndarray, norms: np.ndarray | float | None = None,
+                out: np.ndarray | None = None) -> np.ndarray:
         """Rows ``M N``; rows the active set already determines become exactly zero.
 
         A row in the span of the active rows projects to rounding noise; left in,
         the equilibrated Newton system would amplify that noise into huge steps.
+        ``norms`` are the rows' norms (computed when not given); ``out`` receives
+        the result.
         """
-        P = M @ self.N
+        P = np.matmul(M, self.N, out=out)
         if P.shape[0] and P.shape[1] and self.N.shape[1] < self.N.shape[0]:
-            noise = NOISE * np.sqrt(np.einsum("ij,ij->i", M, M)) * max(1.0, float(np.abs(self.N).max()))
+            if norms is None:
+                norms = np.sqrt(np.einsum("ij,ij->i", M, M))
+            noise = NOISE * self._n_scale * np.asarray(norms)
             P[np.sqrt(np.einsum("ij,ij->i", P, P)) <= noise] = 0.0
         return P
 
@@ -97,6 +103,7 @@ class NullspaceSubspace:
         if self.keep_stages:
             self.stages.append(_Stage(ns, rows, owner, self.N))
         self.N = self.N @ ns.Z
+        self._n_scale = max(1.0, float(np.abs(self.N).max(initial=0.0)))
 
     def active_multipliers(self, y: np.ndarray):
         """Multipliers of the active rows for the gradient share ``y`` (recursion (A4)).
@@ -127,8 +134,11 @@ class SchurSubspace:
     def n_cols(self) -> int:
         return self.n
 
-    def project(self, M: np.ndarray) -> np.ndarray:
-        return M
+    def project(self, M: np.ndarray, norms=None, out: np.ndarray | None = None) -> np.ndarray:
+        if out is None:
+            return M
+        out[...] = M
+        return out
 
     def lift(self, z: np.ndarray) -> np.ndarray:
         return z
