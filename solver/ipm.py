@@ -119,6 +119,13 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
     converged = False
     last_try = np.inf
     has_fixed = fixed is not None and fixed.shape[0] > 0
+    if me == 0 and mi and np.all(r0 >= 0.0):
+        # every row already holds: z = 0 is optimal (f = 0), e.g. joint limits
+        # that are not reached; no Newton iteration needed
+        lam[:] = 0.0
+        w[:] = r0
+        return LevelIPMResult(z=z, r_eq=r_eq, r=r, w=w.copy(), lam=lam.copy(), iterations=0,
+                              kkt_norm=0.0, converged=True)
     linear.begin(E, A)
 
     def kkt_test():
@@ -149,7 +156,9 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         if options.polish and mi and (last or (compn < options.polish_trigger
                                               and compn < 0.1 * last_try)):
             last_try = compn
-            pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, w, lam, options, fixed)
+            # at the iteration cap, let the refinement take more active-set steps
+            pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, w, lam, options, fixed,
+                              rounds=min(mi + 3, 30) if last else 3)
             if pp is not None:
                 return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
                                       iterations=iterations, kkt_norm=pp.kkt_norm,
@@ -164,6 +173,8 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         denom = w + lamg
         d = lam / denom
         linear.factor(d)
+        if has_fixed:  # explicit active rows (Schur form): correct their drift too
+            linear.drift = fixed @ z
 
         # predictor (affine scaling, sigma = 0): (Kc + lam Kp) with Kc = comp
         base = lam * Kp
@@ -178,16 +189,14 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         if mi:
             a_aff = min(1.0, _max_step(wl, dwl))
             wl_aff = wl + a_aff * dwl
-            # duality measures in row-normalised units, so that rows of very
-            # different norms get centring targets of their own scale
-            comp_aff = wl_aff[:mi] * wl_aff[mi:] * inv_s2
-            comp_n = comp * inv_s2
+            # one duality measure per group (paper (B6)); measured in row-normalised
+            # units it cycled on a property-test problem with row norms up to 270
+            comp_aff = wl_aff[:mi] * wl_aff[mi:]
             tau = np.empty(mi)
             for lo, hi in groups:
-                mu = float(comp_n[lo:hi].sum())
+                mu = float(comp[lo:hi].sum())
                 sigma = min((float(comp_aff[lo:hi].sum()) / mu) ** 3, 1.0) if mu > 0 else 0.0
                 tau[lo:hi] = sigma * mu / (hi - lo)
-            tau *= s2
             # corrector: Kc = comp + dlam_aff dw_aff - sigma mu
             base += dlam * dw
             base -= tau

@@ -128,20 +128,35 @@ class LeastSquaresForm:
 class SchurForm:
     """Schur normal form (IPM-snf): two factorisations, no nullspace.
 
-    Solves ``C dx - A_act^T dlam = r1``, ``A_act dx = 0`` with
+    Solves ``C dx - A_act^T dlam = r1``, ``A_act dx = -drift`` with
     ``C = E^T E + A^T diag(d) A`` by ``dx = C^{-1}(r1 + A_act^T dlam)`` and
-    ``(A_act C^{-1} A_act^T) dlam = -A_act C^{-1} r1`` (paper eq. (19), IPM-snf).
+    ``(A_act C^{-1} A_act^T) dlam = -drift - A_act C^{-1} r1`` (paper eq. (19),
+    IPM-snf; ``drift`` is the paper's ``r_l,2``, the rounding drift of the active
+    rows, set by the caller).
+
+    ``C`` is singular whenever the level does not constrain every direction. As the
+    steps keep ``A_act dx = -drift``, ``C`` is replaced by ``C + rho A_act^T A_act``
+    (and the right-hand side by ``r1 - rho A_act^T drift``), which leaves the step
+    unchanged but makes the first factorisation regular wherever the active rows
+    act; a tiny diagonal regularisation (at least ``1e-10``) covers directions
+    nobody constrains. With only the diagonal term the two factorisations amplify
+    rounding by its inverse and the active rows drift (found by the property tests).
     """
 
     name = "snf"
 
     def __init__(self, A_act: np.ndarray, regularization: float):
         self.A_act = A_act
-        self.C = NormalForm(regularization)
+        self.C = NormalForm(max(regularization, 1e-10))
         self.reg = regularization
+        self.drift = np.zeros(A_act.shape[0])
 
     def begin(self, E: np.ndarray, A: np.ndarray) -> None:
         self.C.begin(E, A)
+        if self.A_act.shape[0]:
+            AtA = self.A_act.T @ self.A_act
+            self.rho = max(1.0, float(np.max(np.diag(self.C.EtE), initial=0.0)))
+            self.C.EtE = self.C.EtE + self.rho * AtA
 
     def factor(self, d: np.ndarray) -> None:
         self.C.factor(d)
@@ -160,9 +175,12 @@ class SchurForm:
             self.Y, self.S, self.ss = Y, c, s
 
     def solve(self, r_eq: np.ndarray, q: np.ndarray, d: np.ndarray) -> np.ndarray:
-        u = self.C.solve(r_eq, q, d)  # C^{-1} r1
         if self.A_act.shape[0] == 0:
-            return u
-        rhs = -(self.A_act @ u) / self.ss
+            return self.C.solve(r_eq, q, d)
+        r1 = -(self.C.A.T @ q) - self.rho * (self.A_act.T @ self.drift)
+        if r_eq.size:
+            r1 -= self.C.E.T @ r_eq
+        u = self.C.solve_many(r1[:, None])[:, 0]  # C^{-1} r1
+        rhs = -(self.A_act @ u + self.drift) / self.ss
         dl, info = lapack.dpotrs(self.S, rhs, lower=0)
         return u + self.Y @ (dl / self.ss)

@@ -86,13 +86,15 @@ def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
 
 
 def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
-                 fixed=None) -> PolishedPoint | None:
+                 fixed=None, rounds: int = 3) -> PolishedPoint | None:
     """Try to turn an interior point into the exact optimum of the level.
 
     Parameters are those of :func:`solver.ipm.solve_level` plus the current
     point ``z0``, slacks ``w`` and multipliers ``lam``; ``fixed`` rows must not
-    change (explicit active rows of the Schur form). Returns None when the guessed active
-    set fails the KKT check.
+    change (explicit active rows of the Schur form). ``rounds`` bounds the primal
+    active-set steps taken from the guess: rows the candidate breaks join it,
+    violated rows it satisfies leave it, a saturated row with a negative
+    multiplier is released. Returns None when no candidate passed the KKT check.
     """
     elastic = gamma > 0.0
     # clearly saturated only: degenerate rows (w and lam vanishing together) stay inequalities
@@ -100,50 +102,52 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     viol = elastic & (lam > w)
     feas_tol = 1e-9 * (row_scale + np.abs(r0))
     nf = 0 if fixed is None else fixed.shape[0]
-    for _ in range(3):
+    for _ in range(rounds):
         S = np.flatnonzero(sat)
         V = np.flatnonzero(viol)
         z = _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options)
         r = A @ z + r0
-        # KKT check of the level's convex problem: rows outside the guess must hold;
-        # if some do not, they join the guess (a primal active-set step) and we retry
+        # KKT check of the level's convex problem; on failure, one active-set step
         broken = ~sat & ~viol & (r < -feas_tol)
-        if not np.any(broken):
-            break
-        sat |= broken & ~elastic
-        viol |= broken & elastic
-    else:
-        return None
-    r_eq = E @ z + r_eq0
-    if nf and np.any(np.abs(fixed @ (z - z0)) > 1e-9 * (1.0 + np.abs(fixed @ z0))):
-        return None  # saturated rows inconsistent with the explicit active rows
-    if np.any(r[V] > feas_tol[V]):
-        return None
-    if S.size and np.any(r[S] < -feas_tol[S]):
-        return None  # dependent saturated rows the others push past their bound
-    grad = E.T @ r_eq + A[V].T @ r[V]
-    lam_new = np.zeros(A.shape[0])
-    # complementarity: only rows on their bound may carry a multiplier
-    S = S[np.abs(r[S]) <= feas_tol[S]]
-    lam_F = np.zeros(nf)
-    if nf or S.size:
-        CT = np.vstack((fixed, A[S])).T if nf else A[S].T
-        mult = lstsq_basic(CT, grad, options.rank_tol)
-        lam_F, lam_S = mult[:nf], mult[nf:]
-        if np.any(lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S), initial=0.0))):
-            # dependent rows: the basic multipliers may be negative where
-            # non-negative ones exist (only without fixed rows, whose sign is free)
-            if nf or not _nonnegative_multipliers(A[S], grad, lam_S):
-                return None
+        if np.any(broken):  # rows outside the guess must hold: they join it
+            sat |= broken & ~elastic
+            viol |= broken & elastic
+            continue
+        released = viol & (r > feas_tol)
+        if np.any(released):  # "violated" rows the candidate satisfies leave the guess
+            viol &= ~released
+            continue
+        if nf and np.any(np.abs(fixed @ (z - z0)) > 1e-9 * (1.0 + np.abs(fixed @ z0))):
+            return None  # saturated rows inconsistent with the explicit active rows
+        if S.size and np.any(r[S] < -feas_tol[S]):
+            return None  # dependent saturated rows the others push past their bound
+        r_eq = E @ z + r_eq0
+        grad = E.T @ r_eq + A[V].T @ r[V]
+        # complementarity: only rows on their bound may carry a multiplier
+        S = S[np.abs(r[S]) <= feas_tol[S]]
+        lam_S = np.zeros(S.size)
+        lam_F = np.zeros(nf)
+        if nf or S.size:
+            CT = np.vstack((fixed, A[S])).T if nf else A[S].T
+            mult = lstsq_basic(CT, grad, options.rank_tol)
+            lam_F, lam_S = mult[:nf], mult[nf:]
+            if np.any(lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S), initial=0.0))):
+                # dependent rows: the basic multipliers may be negative where
+                # non-negative ones exist (only without fixed rows, whose sign is free)
+                basic = lam_S.copy()
+                if nf or not _nonnegative_multipliers(A[S], grad, lam_S):
+                    sat[S[int(np.argmin(basic))]] = False  # release the worst row
+                    continue
+        stat = grad - A[S].T @ np.maximum(lam_S, 0.0)
+        if nf:
+            stat -= fixed.T @ lam_F
+        stat_n = float(np.max(np.abs(stat), initial=0.0))
+        if stat_n > 1e-8 * (1.0 + float(np.max(np.abs(grad), initial=0.0))):
+            return None
+        lam_new = np.zeros(A.shape[0])
         lam_new[S] = np.maximum(lam_S, 0.0)
-    stat = grad - A[S].T @ lam_new[S]
-    if nf:
-        stat -= fixed.T @ lam_F
-    stat_n = float(np.max(np.abs(stat), initial=0.0))
-    gscale = 1.0 + float(np.max(np.abs(grad), initial=0.0))
-    if stat_n > 1e-8 * gscale:
-        return None
-    w_new = np.maximum(r, 0.0)
-    w_new[S[r[S] <= feas_tol[S]]] = 0.0
-    lam_new[V] = -np.minimum(r[V], 0.0)
-    return PolishedPoint(z=z, r_eq=r_eq, r=r, w=w_new, lam=lam_new, kkt_norm=stat_n)
+        lam_new[V] = -np.minimum(r[V], 0.0)
+        w_new = np.maximum(r, 0.0)
+        w_new[S] = 0.0
+        return PolishedPoint(z=z, r_eq=r_eq, r=r, w=w_new, lam=lam_new, kkt_norm=stat_n)
+    return None
