@@ -71,6 +71,8 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
     work = np.empty(capacity * n)  # projected inequality rows of the current level
     xi = options.activation_threshold
     infos, mults = [], []
+    with_rows = [k for k, sl in enumerate(std) if sl.me or sl.mi]
+    last_with_rows = with_rows[-1] if with_rows else -1
     for k, sl in enumerate(std):
         t0 = time.perf_counter()
         nr = space.n_free
@@ -118,23 +120,28 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
 
         # 1. virtual level: saturated inactive rows with significant multipliers (23)
         act_h = (w_h < xi) & (lam_h > xi)
+        viol = (w_g < xi * row_scale[:mi]) & (lam_g > xi * row_scale[:mi])
+        info["active_e"] = np.arange(sl.me)
+        info["active_g"] = np.flatnonzero(viol)
+        info["n_virtual"] = int(np.count_nonzero(act_h))
+        if k >= last_with_rows:
+            # no level below has rows: the active-set update would serve nobody
+            info["time"] = time.perf_counter() - t0
+            infos.append(info)
+            continue
         if np.any(act_h):
             # a stored row is side * a / scale: its multiplier acts on a with side / scale
             owner = np.column_stack((inactive.level[act_h], inactive.src[act_h], inactive.idx[act_h],
                                      inactive.side[act_h] / inactive.scale[act_h]))
             space.add_active(inactive.A[act_h], np.ones(int(act_h.sum())), owner)
             inactive.remove(act_h)
-            info["n_virtual"] = int(np.count_nonzero(act_h))
         # 2. the level's own active set: equalities and violated inequalities (24)
-        viol = (w_g < xi * row_scale[:mi]) & (lam_g > xi * row_scale[:mi])
         rows = np.vstack((sl.E, sl.G[viol]))
         owner = np.column_stack((np.full(rows.shape[0], k),
                                  np.concatenate((sl.e_src, sl.g_src[viol])),
                                  np.concatenate((sl.e_idx, sl.g_idx[viol])),
                                  np.concatenate((np.ones(sl.me), sl.g_side[viol]))))
         space.add_active(rows, np.concatenate((sl.e_norm, sl.g_norm[viol])), owner)
-        info["active_e"] = np.arange(sl.me)
-        info["active_g"] = np.flatnonzero(viol)
         # 3. satisfied inequalities join the inactive set (bounds merge)
         sat = ~viol
         inactive.add(k, sl.G[sat], sl.g[sat], sl.g_src[sat], sl.g_idx[sat], sl.g_side[sat])
