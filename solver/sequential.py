@@ -38,7 +38,8 @@ from .level import Level
 from .nipm import solve
 from .options import Options
 
-__all__ = ["TrustRegion", "Controller", "StepInfo", "SequentialResult", "solve_sequential",
+__all__ = ["TrustRegion", "Controller", "StepInfo", "SequentialResult", "LevelResidual",
+           "solve_sequential",
            "adapt_radius", "level_objectives_at_zero", "reduction_ratio"]
 
 log = logging.getLogger(__name__)
@@ -309,6 +310,15 @@ class Controller:
 
 
 @dataclass
+class LevelResidual:
+    """One level's residual at the end of :func:`solve_sequential`."""
+
+    name: str
+    f: float
+    residual_norm: float
+
+
+@dataclass
 class SequentialResult:
     """Outcome of :func:`solve_sequential`.
 
@@ -327,6 +337,8 @@ class SequentialResult:
         Per-level objectives (squared residual norms) at ``u``.
     residual_norms : numpy.ndarray
         ``sqrt(f)``.
+    levels : list of LevelResidual
+        Per level: name, ``f`` and ``residual_norm``.
     history : list of StepInfo
         One entry per iteration.
     """
@@ -337,6 +349,7 @@ class SequentialResult:
     iterations: int
     f: np.ndarray
     residual_norms: np.ndarray
+    levels: list[LevelResidual] = field(default_factory=list)
     history: list[StepInfo] = field(default_factory=list)
 
 
@@ -424,6 +437,9 @@ def solve_sequential(linearize: Linearize, retract: Retract, u0: np.ndarray, nx:
             break
         radius = radius_new
     log.debug("S-HLSP %s after %d iterations", status, len(history))
+    names = [lvl.name or f"level {k + 1}" for k, lvl in enumerate(levels)]
     return SequentialResult(u=u, status=status, success=status == "converged",
                             iterations=len(history), f=f, residual_norms=np.sqrt(f),
+                            levels=[LevelResidual(nm, float(fk), float(np.sqrt(fk)))
+                                    for nm, fk in zip(names, f)],
                             history=history)

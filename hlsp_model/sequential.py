@@ -1,0 +1,104 @@
+"""S-HLSP on a compiled hierarchy: converge mode and the real-time controller.
+
+Thin bindings of :mod:`solver.sequential` (the numeric loop, which knows nothing
+of CasADi) to a :class:`~hlsp_model.compiled.CompiledHierarchy`: its
+``linearize(u, params)`` and ``integrate(u, dx)`` become the loop's callbacks.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+
+from solver import Options
+from solver.sequential import Controller, SequentialResult, StepInfo, TrustRegion, solve_sequential
+
+__all__ = ["HierarchyController", "solve_hierarchy"]
+
+
+def _trust_region(trust_radius: float, trust_region: TrustRegion | None) -> TrustRegion:
+    if trust_region is not None:
+        return trust_region
+    return TrustRegion(radius=float(trust_radius), max_radius=max(1.0, float(trust_radius)))
+
+
+def solve_hierarchy(problem, u0: Any, params: Mapping[str, Any] | None = None,
+                    max_iter: int = 100, tol: float = 1e-8, trust_radius: float = 0.1,
+                    trust_region: TrustRegion | None = None, method: str = "auto",
+                    options: Options | None = None) -> SequentialResult:
+    """Iterate S-HLSP on ``problem`` from ``u0`` to a lexicographic stationary point.
+
+    Parameters
+    ----------
+    problem : CompiledHierarchy
+    u0 : array_like
+        Starting value of the stacked unknown (size ``problem.nu``).
+    params : dict, optional
+        Parameter values, fixed during the solve.
+    max_iter, tol
+        See :func:`solver.sequential.solve_sequential`.
+    trust_radius : float
+        Initial radius of the level-0 trust region (infinity norm of the tangent step).
+    trust_region : TrustRegion, optional
+        Full radius rule (overrides ``trust_radius``).
+    method, options
+        HLSP method and options.
+
+    Returns
+    -------
+    SequentialResult
+        ``u``, ``status``, ``iterations``, ``levels[k].residual_norm``, ``history``.
+    """
+    u0 = np.asarray(u0, dtype=float).reshape(-1)
+    return solve_sequential(lambda u: problem.linearize(u, params), problem.integrate, u0,
+                            problem.nx, max_iter=max_iter, tol=tol,
+                            trust_region=_trust_region(trust_radius, trust_region),
+                            method=method, options=options)
+
+
+class HierarchyController:
+    """Real-time S-HLSP on a compiled hierarchy: one HLSP per control tick.
+
+    Parameters
+    ----------
+    problem : CompiledHierarchy
+    trust_radius : float
+        Initial trust radius.
+    trust_region : TrustRegion, optional
+        Full radius rule (overrides ``trust_radius``).
+    method, options
+        HLSP method and options.
+
+    Attributes
+    ----------
+    last : StepInfo or None
+        Diagnostics of the last step: per-level residuals, HLSP iterations, radius,
+        evaluation and solve time.
+    """
+
+    def __init__(self, problem, trust_radius: float = 0.1, trust_region: TrustRegion | None = None,
+                 method: str = "auto", options: Options | None = None):
+        self.problem = problem
+        self._params: Mapping[str, Any] | None = None
+        self._inner = Controller(lambda u: problem.linearize(u, self._params), problem.integrate,
+                                 problem.nx, _trust_region(trust_radius, trust_region),
+                                 method=method, options=options)
+
+    @property
+    def last(self) -> StepInfo | None:
+        return self._inner.last
+
+    @property
+    def radius(self) -> float:
+        """The trust radius the next step will use (before its adaptation)."""
+        return self._inner.radius
+
+    def reset(self) -> None:
+        """Forget the previous step (radius back to its initial value)."""
+        self._inner.reset()
+
+    def step(self, u: Any, params: Mapping[str, Any] | None = None) -> np.ndarray:
+        """Linearise at ``u`` with ``params``, solve one HLSP, return the next ``u``."""
+        self._params = params
+        return self._inner.step(np.asarray(u, dtype=float).reshape(-1))
