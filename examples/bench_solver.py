@@ -84,7 +84,7 @@ def main(argv=None):
     have_daqp = not args.no_peers and peers.available("daqp")
     hdr = (f"{'case':22s} {'n':>3s} {'p':>2s} {'auto ms':>8s} {'nf':>6s} {'ls':>6s} {'snf':>6s} "
            f"{'it':>3s} {'ok':>3s} {'casc ms':>8s} {'ok':>3s} {'ratio':>6s} {'nipm-n':>7s} "
-           f"{'daqp-h':>7s} {'ratio':>6s} {'C++ ms':>7s}")
+           f"{'daqp-h':>7s} {'ratio':>6s} {'C++ ms':>7s}  iterations per level")
     print(hdr)
     print("-" * len(hdr))
     with single_blas_thread():
@@ -131,7 +131,8 @@ def main(argv=None):
                   f"{casc if casc else float('nan'):8.2f} {casc_ok:>3s} {ratio} "
                   f"{row.get('time_nipm_normalised_ms', float('nan')):7.2f} "
                   f"{dh if dh else float('nan'):7.2f} {dratio} "
-                  f"{row.get('time_cpp_reference_ms', float('nan')):7.2f}")
+                  f"{row.get('time_cpp_reference_ms', float('nan')):7.2f}  "
+                  f"{row['iterations_per_level']}")
     wrong = {m: sum(r[f"wrong_level_{m}"] != 0 for r in rows) for m in ("auto", "nf", "ls", "snf")}
     print(f"\nwrong (first level off by > 1e-6 (1 + f)): {wrong} of {len(rows)}")
     n74 = [r for r in rows if r["n"] == 74]
