@@ -1,0 +1,91 @@
+"""S-HLSP through the front end: the planar arm written as CasADi expressions.
+
+Same hierarchy as tests/test_sequential.py (there with hand-written numpy Jacobians),
+here declared with hlsp_model and solved with ``prob.solve`` / ``prob.controller``,
+checked against the IPOPT cascade of that module.
+"""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import hlsp_model as hm
+from test_sequential import H_MAX, Q_HI, Q_LO, Q_REST, STARTS, TARGET, arm_objectives, ipopt_cascade
+
+
+def planar_arm(contradictory_level1: bool = False):
+    h = hm.Hierarchy()
+    q = h.variable("q", 3)
+    target = h.parameter("target", 2)
+    h_max = h.parameter("h_max", 1)
+    a = ca.cumsum(q)
+    tip = ca.vertcat(ca.sum1(ca.cos(a)), ca.sum1(ca.sin(a)))
+    limits = [hm.bounded(Q_LO, q, Q_HI)]
+    if contradictory_level1:
+        limits += [tip[1] >= 1.4, tip[1] <= 1.0]
+    h.add_level(limits, name="joint limits")
+    h.add_level(tip[1] <= h_max, name="height")
+    h.add_level(tip == target, name="target")
+    h.add_level(q == Q_REST, name="posture")
+    return h.compile(codegen=False)
+
+
+PARAMS = {"target": TARGET, "h_max": H_MAX}
+
+
+def test_joint_limits_become_bounds():
+    levels = planar_arm().linearize(STARTS[0], PARAMS)
+    assert levels[0].x_lb is not None and levels[0].A_in is None
+    np.testing.assert_allclose(levels[0].x_lb, Q_LO - STARTS[0])
+
+
+@pytest.mark.parametrize("q0", STARTS)
+def test_prob_solve_reaches_the_ipopt_cascade(q0):
+    prob = planar_arm()
+    res = prob.solve(q0, PARAMS, max_iter=200, tol=1e-10, trust_radius=0.3)
+    assert res.success, res.status
+    assert [lv.name for lv in res.levels] == ["joint limits", "height", "target", "posture"]
+    f = arm_objectives(res.u)
+    np.testing.assert_allclose([lv.residual_norm ** 2 for lv in res.levels], [0.0, *f], atol=1e-9)
+    _, f_ref = ipopt_cascade(q0)
+    if not np.all(np.abs(f[1:] - f_ref[1:]) <= 1e-6 * (1 + f_ref[1:])):
+        _, f_here = ipopt_cascade(res.u)   # another local optimum: the cascade improves nothing
+        np.testing.assert_allclose(f[1:], f_here[1:], rtol=1e-6, atol=1e-9)
+
+
+def test_controller_steps_and_keeps_diagnostics():
+    prob = planar_arm()
+    ctrl = prob.controller(trust_radius=0.05)
+    q = STARTS[0].copy()
+    for _ in range(300):
+        q_next = ctrl.step(q, PARAMS)
+        assert np.max(np.abs(q_next - q)) <= ctrl.last.radius * (1 + 1e-9)
+        q = q_next
+    ref = prob.solve(STARTS[0], PARAMS, max_iter=300, tol=1e-10, trust_radius=0.3)
+    np.testing.assert_allclose(arm_objectives(q), arm_objectives(ref.u), rtol=1e-6, atol=1e-9)
+    last = ctrl.last
+    assert last.f.shape == (4,) and last.hlsp_iterations >= 0 and last.solve_time > 0
+
+
+def test_infeasible_level1_inequalities_front_end():
+    prob = planar_arm(contradictory_level1=True)
+    res = prob.solve(STARTS[0], {"target": TARGET, "h_max": 10.0}, max_iter=300, tol=1e-10,
+                     trust_radius=0.3)
+    assert res.success
+    assert res.levels[0].residual_norm ** 2 == pytest.approx(0.08, rel=1e-6)
+    a = np.cumsum(res.u)
+    assert np.sin(a).sum() == pytest.approx(1.2, abs=1e-6)
+    assert np.cos(a).sum() == pytest.approx(TARGET[0], abs=1e-6)
+
+
+def test_unreachable_target_stretched_arm():
+    prob = planar_arm()
+    params = {"target": [10.0, 0.0], "h_max": 10.0}
+    ctrl = prob.controller(trust_radius=0.1)
+    q = np.array([0.2, -0.1, 0.1])
+    for _ in range(200):
+        q_next = ctrl.step(q, params)
+        assert np.all(np.isfinite(q_next)) and np.max(np.abs(q_next - q)) <= 1.0
+        q = q_next
+    a = np.cumsum(q)
+    np.testing.assert_allclose([np.cos(a).sum(), np.sin(a).sum()], [3.0, 0.0], atol=1e-3)
