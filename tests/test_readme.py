@@ -12,8 +12,8 @@ def python_blocks():
 
 def test_readme_examples_run(capsys):
     blocks = python_blocks()
-    assert blocks, "README has no python example"
+    assert len(blocks) >= 3, "README lost its examples"
     for code in blocks:
         exec(compile(code, "README.md", "exec"), {})
     out = capsys.readouterr().out
-    assert "solved" in out
+    assert "converged" in out and "solved" in out
