@@ -27,7 +27,8 @@ class InactiveSet:
     """Rows ``a x >= b`` of higher levels kept feasible by the barrier.
 
     Rows live in a preallocated buffer (``capacity`` rows) so that adding and
-    removing rows does not allocate large arrays at every level.
+    removing rows does not allocate large arrays at every level. Bounds are found
+    by variable and side in a small table, for merging.
     """
 
     def __init__(self, n: int, capacity: int):
@@ -41,12 +42,21 @@ class InactiveSet:
         self.idx = np.zeros(0, dtype=int)
         self.side = np.zeros(0, dtype=int)
         self.scale = np.zeros(0)  # norm the original row was divided by
-        self._bound_slot: dict[tuple[int, int], int] = {}
+        self._slot = np.full((n, 2), -1)  # row holding the bound of (variable, side), or -1
 
     @property
     def A(self) -> np.ndarray:
         """The stored (normalised) rows, shape ``(m, n)``."""
         return self._A[: self.m]
+
+    @staticmethod
+    def _side_index(side: np.ndarray) -> np.ndarray:
+        return (1 - side) // 2  # +1 (lower) -> 0, -1 (upper) -> 1
+
+    def _index_bounds(self) -> None:
+        self._slot[:] = -1
+        rows = np.flatnonzero(self.src == SRC_BOUND)
+        self._slot[self.idx[rows], self._side_index(self.side[rows])] = rows
 
     def remove(self, mask: np.ndarray) -> None:
         """Drop the rows where ``mask`` is true."""
@@ -57,26 +67,28 @@ class InactiveSet:
         self.b = self.b[keep]
         self.level, self.src, self.idx = self.level[keep], self.src[keep], self.idx[keep]
         self.side, self.scale = self.side[keep], self.scale[keep]
-        self._bound_slot = {
-            (int(i), int(s)): k
-            for k, (i, s) in enumerate(zip(self.idx, self.side))
-            if self.src[k] == SRC_BOUND
-        }
+        self._index_bounds()
 
     def add(self, level: int, G: np.ndarray, g: np.ndarray, src: np.ndarray,
-            idx: np.ndarray, side: np.ndarray) -> None:
-        """Add satisfied rows of ``level``; bounds on the same variable and side merge."""
+            idx: np.ndarray, side: np.ndarray, norms: np.ndarray) -> None:
+        """Add satisfied rows of ``level``; bounds on the same variable and side merge.
+
+        ``norms`` are the rows' norms (zero rows are dropped: a satisfied zero row
+        stays satisfied).
+        """
         if g.size == 0:
             return
-        norms = np.sqrt(np.einsum("ij,ij->i", G, G))
-        new = norms > 0.0  # a zero row that is satisfied stays satisfied: nothing to keep
-        for k in np.flatnonzero(src == SRC_BOUND):
-            slot = self._bound_slot.get((int(idx[k]), int(side[k])))
-            if slot is not None:
+        new = norms > 0.0
+        bnd = np.flatnonzero(src == SRC_BOUND)
+        if bnd.size:
+            slot = self._slot[idx[bnd], self._side_index(side[bnd])]
+            have = slot >= 0
+            if np.any(have):
+                rows, k = slot[have], bnd[have]
                 new[k] = False
-                if g[k] > self.b[slot]:  # tighter bound wins
-                    self.b[slot] = g[k]
-                    self.level[slot] = level
+                tighter = g[k] > self.b[rows]  # the tighter bound wins
+                self.b[rows[tighter]] = g[k[tighter]]
+                self.level[rows[tighter]] = level
         sel = np.flatnonzero(new)
         if sel.size == 0:
             return
@@ -89,6 +101,6 @@ class InactiveSet:
         self.idx = np.concatenate((self.idx, idx[sel]))
         self.side = np.concatenate((self.side, side[sel]))
         self.scale = np.concatenate((self.scale, norms[sel]))
-        for j, k in enumerate(sel):
-            if src[k] == SRC_BOUND:
-                self._bound_slot[(int(idx[k]), int(side[k]))] = start + j
+        b_new = sel[src[sel] == SRC_BOUND]
+        if b_new.size:
+            self._slot[idx[b_new], self._side_index(side[b_new])] = start + np.searchsorted(sel, b_new)

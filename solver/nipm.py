@@ -144,7 +144,8 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
         space.add_active(rows, np.concatenate((sl.e_norm, sl.g_norm[viol])), owner)
         # 3. satisfied inequalities join the inactive set (bounds merge)
         sat = ~viol
-        inactive.add(k, sl.G[sat], sl.g[sat], sl.g_src[sat], sl.g_idx[sat], sl.g_side[sat])
+        inactive.add(k, sl.G[sat], sl.g[sat], sl.g_src[sat], sl.g_idx[sat], sl.g_side[sat],
+                     sl.g_norm[sat])
         info["time"] = time.perf_counter() - t0
         infos.append(info)
     return x, infos, (mults if want_mult else None)
