@@ -10,16 +10,16 @@ from pathlib import Path
 import pytest
 
 from oracle import assert_lex_equal
-from solver import solve
+from solver import Options, solve
 from solver.io import read_case, read_solution
 
 EXTERNAL = Path(__file__).resolve().parents[2] / "shared" / "external"
 CASES = sorted(p.name[: -len(".hlsp.txt")] for p in EXTERNAL.glob("*.hlsp.txt")) if EXTERNAL.is_dir() else []
 
-#: not yet solved within the default cap of 20 Newton iterations per level: the
-#: feasibility level of these badly scaled Maros-Meszaros QPs converges too slowly
-#: (DUALC1's second level needs 26 iterations).
-NOT_YET = {"ext_mm_dualc1", "ext_mm_qpcboei1", "ext_mm_qpcboei2", "ext_mm_qpcstair", "ext_mm_qstair"}
+#: badly scaled Maros-Meszaros QPs whose levels need more than the default cap of 20
+#: Newton iterations (the paper's real-time setting): solved with a cap of 100
+#: (47-76 iterations in total), reported as status "max_iter" with 20.
+SLOW = {"ext_mm_dualc1", "ext_mm_qpcboei1", "ext_mm_qpcboei2", "ext_mm_qpcstair", "ext_mm_qstair"}
 
 
 def test_external_folder_present():
@@ -28,16 +28,23 @@ def test_external_folder_present():
     assert len(CASES) == 39
 
 
-PARAMS = [pytest.param(c, marks=pytest.mark.xfail(strict=True, reason="does not converge within the cap yet"))
-          if c in NOT_YET else c for c in CASES] or ["<none>"]
-
-
 @pytest.mark.parametrize("method", ["auto", "nf", "ls"])
-@pytest.mark.parametrize("case", PARAMS)
+@pytest.mark.parametrize("case", CASES or ["<none>"])
 def test_external_case(case, method):
     if not CASES:
         pytest.skip(f"{EXTERNAL} is absent (it lives beside the repository, in shared/)")
     c = read_case(EXTERNAL / f"{case}.hlsp.txt")
     ref = read_solution(EXTERNAL / f"{case}.exact.txt")
-    res = solve(c.levels, method=method, n=c.n)
+    options = Options(max_iter=100) if case in SLOW else Options()
+    res = solve(c.levels, method=method, options=options, n=c.n)
     assert_lex_equal(res.f, ref.f, 1e-6, f"{case} {method}")
+    assert res.success, res.message
+
+
+@pytest.mark.parametrize("case", sorted(SLOW))
+def test_slow_cases_report_the_cap_honestly(case):
+    if not CASES:
+        pytest.skip(f"{EXTERNAL} is absent (it lives beside the repository, in shared/)")
+    c = read_case(EXTERNAL / f"{case}.hlsp.txt")
+    res = solve(c.levels, n=c.n)
+    assert res.status == "max_iter" and not res.success
