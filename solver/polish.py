@@ -142,7 +142,11 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         if nf:
             stat -= fixed.T @ lam_F
         stat_n = float(np.max(np.abs(stat), initial=0.0))
-        if stat_n > 1e-8 * (1.0 + float(np.max(np.abs(grad), initial=0.0))):
+        # relative to the size of the terms that cancel at the optimum, not of their sum
+        terms = np.abs(E).T @ np.abs(r_eq) + np.abs(A[V]).T @ np.abs(r[V])
+        if S.size:
+            terms += np.abs(A[S]).T @ np.abs(lam_S)
+        if stat_n > 1e-8 * (1.0 + float(np.max(terms, initial=0.0))):
             return None
         lam_new = np.zeros(A.shape[0])
         lam_new[S] = np.maximum(lam_S, 0.0)
