@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.optimize
 
+from scipy.linalg import lapack
+
 from .nullspace import lstsq_basic, nullspace_basis
 
 __all__ = ["PolishedPoint", "polish_level"]
@@ -54,6 +56,23 @@ def _nonnegative_multipliers(C: np.ndarray, grad: np.ndarray, lam: np.ndarray) -
         return False
     lam[:] = sol
     return True
+
+
+def _independent_rows(C: np.ndarray, priority: np.ndarray, rank_tol: float) -> np.ndarray:
+    """Indices of a maximal independent subset of the rows of ``C``, high priority first
+    (column-pivoted QR of the transposed, normalised rows scaled by their rank in priority)."""
+    norms = np.sqrt(np.einsum("ij,ij->i", C, C))
+    ok = np.flatnonzero(norms > 0)
+    if ok.size <= 1:
+        return ok
+    order = np.argsort(np.argsort(priority[ok]))          # 0 = least confident
+    weight = 1.0 + order / ok.size                          # in [1, 2): pivoting prefers heavy
+    M = (C[ok] / norms[ok, None] * weight[:, None]).T.copy(order="F")
+    qr, jpvt, tau, _, info = lapack.dgeqp3(M)
+    k = tau.size
+    diag = np.abs(qr.diagonal()[:k])
+    rank = int(np.count_nonzero(diag > rank_tol * diag[0])) if k and diag[0] > 0 else 0
+    return np.sort(ok[jpvt[:rank] - 1])
 
 
 def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
@@ -102,10 +121,14 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     viol = elastic & (lam > w)
     feas_tol = 1e-9 * (row_scale + np.abs(r0))
     nf = 0 if fixed is None else fixed.shape[0]
+    confidence = np.log10(np.maximum(lam, 1e-300) / np.maximum(w, 1e-300))
     for _ in range(rounds):
         S = np.flatnonzero(sat)
         V = np.flatnonzero(viol)
-        z = _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options)
+        # more saturated rows than directions (many bounds): enforce an independent
+        # subset, the most clearly saturated first; the others are checked below
+        S_eq = S[_independent_rows(A[S], confidence[S], options.rank_tol)] if S.size > 1 else S
+        z = _equality_constrained_lsq(E, r_eq0, A, r0, z0, S_eq, V, fixed, options)
         r = A @ z + r0
         # KKT check of the level's convex problem; on failure, one active-set step
         broken = ~sat & ~viol & (r < -feas_tol)
