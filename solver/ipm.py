@@ -153,12 +153,17 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
             if converged:
                 break
         last = it == options.max_iter
-        if options.polish and mi and (last or (compn < options.polish_trigger
-                                              and compn < 0.1 * last_try)):
-            last_try = compn
+        # a level of equalities only (besides the higher levels' rows) often leaves every
+        # higher row inactive, e.g. contacts already held: try its plain least-squares
+        # step before any Newton iteration (one round, no active-set steps)
+        first = it == 0 and ne == 0 and me > 0
+        if options.polish and mi and (first or last or (compn < options.polish_trigger
+                                                        and compn < 0.1 * last_try)):
+            if not first:
+                last_try = compn
             # at the iteration cap, let the refinement take more active-set steps
             pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, w, lam, options, fixed,
-                              rounds=min(mi + 3, 30) if last else 3)
+                              rounds=min(mi + 3, 30) if last else (1 if first else 3))
             if pp is not None:
                 return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
                                       iterations=iterations, kkt_norm=pp.kkt_norm,
