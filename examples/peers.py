@@ -50,10 +50,15 @@ def row_normalised(levels: list[Level], n: int) -> list[Level]:
     return out
 
 
-def daqp_hierarchical(levels: list[Level], n: int):
-    """Solve with DAQP's hierarchical mode; returns ``x`` or None if DAQP is missing."""
+def daqp_hierarchical(levels: list[Level], n: int, return_info: bool = False):
+    """Solve with DAQP's hierarchical mode; returns ``x`` or None if DAQP is missing.
+
+    With ``return_info``: ``(x, info)``, DAQP's info dict (``iterations``: active-set
+    iterations, ``solve_time``, ...) and its exit flag (``info["exitflag"]``); ``x`` is
+    None when the solve failed.
+    """
     if not available("daqp"):
-        return None
+        return (None, None) if return_info else None
     import daqp
 
     blocks = [_rows(lvl, n) for lvl in levels]
@@ -62,10 +67,15 @@ def daqp_hierarchical(levels: list[Level], n: int):
     up = np.concatenate([b[2] for b in blocks]) if blocks else np.zeros(0)
     breaks = np.cumsum([b[0].shape[0] for b in blocks]).astype(np.int32)
     big = 1e30
-    x, _, flag, _ = daqp.solve(np.eye(n), np.zeros(n), np.ascontiguousarray(A),
-                               np.where(np.isinf(up), big, up), np.where(np.isinf(lo), -big, lo),
-                               np.zeros(A.shape[0], dtype=np.int32), breaks)
-    return np.asarray(x) if flag > 0 else None
+    x, _, flag, info = daqp.solve(np.eye(n), np.zeros(n), np.ascontiguousarray(A),
+                                  np.where(np.isinf(up), big, up), np.where(np.isinf(lo), -big, lo),
+                                  np.zeros(A.shape[0], dtype=np.int32), breaks)
+    x = np.asarray(x) if flag > 0 else None
+    if return_info:
+        info = dict(info)
+        info["exitflag"] = flag
+        return x, info
+    return x
 
 
 def daqp_cascade(levels: list[Level], n: int):

@@ -111,3 +111,17 @@ def test_talos_frame_jacobians_spot_check(talos_robot):
         [pin.computeFrameJacobian(robot.model, data, q0, robot.frame_id(f), pin.LOCAL_WORLD_ALIGNED)[:3] for f in frames]
     )
     np.testing.assert_allclose(jac, expected, atol=1e-10)
+
+
+def test_velocity_limits_bracket_zero():
+    """Regression: pinocchio 4 stores the URDF's velocity magnitude as the lower limit too."""
+    from hlsp_model.robot import sample_humanoid
+    robots = [sample_humanoid()]
+    try:
+        from hlsp_model.robot import talos
+        robots.append(talos())
+    except FileNotFoundError:
+        pass
+    for robot in robots:
+        assert np.all(robot.lower_velocity_limit <= 0) and np.all(robot.upper_velocity_limit >= 0)
+        assert np.any(np.isfinite(robot.lower_velocity_limit))

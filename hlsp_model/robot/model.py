@@ -140,7 +140,10 @@ class Robot:
         self.lower_position_limit = _limits(model.lowerPositionLimit, -1.0, has_q_limit)
         self.upper_position_limit = _limits(model.upperPositionLimit, 1.0, has_q_limit)
         if hasattr(model, "lowerVelocityLimit"):
-            self.lower_velocity_limit = _limits(model.lowerVelocityLimit, -1.0)
+            # pinocchio 4 fills lowerVelocityLimit from a URDF's (positive) velocity
+            # magnitude: a positive lower limit means -magnitude
+            lower = np.array(model.lowerVelocityLimit, dtype=float)
+            self.lower_velocity_limit = _limits(np.where(lower > 0, -lower, lower), -1.0)
             self.upper_velocity_limit = _limits(model.upperVelocityLimit, 1.0)
         else:  # pinocchio < 4: symmetric limits only
             self.lower_velocity_limit = -_limits(model.velocityLimit, 1.0)

@@ -1,0 +1,482 @@
+"""Shared parts of the humanoid examples (paper section 5): robot, contacts, statistics, plots.
+
+Used by ``humanoid_stretch.py`` (hierarchy A), ``humanoid_dynamics.py`` (hierarchy B)
+and ``push_recovery.py`` (section 5.4). Nothing here solves anything:
+
+* :func:`load_humanoid`: Talos from example-robot-data (``half_sitting``), or
+  pinocchio's sample humanoid when example-robot-data is missing, with the frames the
+  scenarios use (soles, grippers, torso), sole sizes, symmetric velocity limits and
+  effort limits;
+* :func:`contact_corners`: the corners of the contact patches (feet, left hand), as
+  offsets in their frames;
+* :func:`support_box`: the medial/lateral extent of the feet (the CoM task of level 3);
+* :class:`TickLog`: per-tick timings, iterations and KKT norms, and their summary;
+* plots: :func:`plot_solver_ticks` (paper Figs. 3 and 4), :func:`plot_levels` (Fig. 6),
+  :func:`plot_postures` (stick figures, Fig. 2).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from hlsp_model.robot import Robot, RobotModelNotFoundError, sample_humanoid, talos
+from solver import Level, Result
+
+
+@dataclass
+class Humanoid:
+    """A humanoid and the frames of the paper's scenarios.
+
+    Attributes
+    ----------
+    robot : Robot
+        Symbolic kinematics (``robot.model`` is the pinocchio model).
+    name : str
+        ``"talos"`` or ``"sample_humanoid"``.
+    note : str
+        What was loaded, for the printed summary (says so when it is the fallback).
+    q0 : numpy.ndarray, shape (nq,)
+        Start configuration, feet on the ground plane ``z = ground``.
+    left_foot, right_foot, left_hand, right_hand, torso : str
+        Frame names.
+    sole_half : tuple of float
+        Half length and half width of a sole (m), for contact corners and the CoM area.
+    hand_half : float
+        Half size of the square contact patch of the left hand (m).
+    velocity_limit : numpy.ndarray, shape (nv,)
+        Symmetric joint velocity limits (rad/s), ``inf`` on the free flyer.
+    effort_limit : numpy.ndarray, shape (nv,)
+        Joint torque limits (N m), ``inf`` on the free flyer.
+    size : float
+        Height of the head above the soles at ``q0`` (m): scale of the targets.
+    """
+
+    robot: Robot
+    name: str
+    note: str
+    q0: np.ndarray
+    left_foot: str
+    right_foot: str
+    left_hand: str
+    right_hand: str
+    torso: str
+    sole_half: tuple[float, float]
+    hand_half: float
+    velocity_limit: np.ndarray
+    effort_limit: np.ndarray
+    size: float
+    data: pin.Data = field(repr=False, default=None)
+
+    @property
+    def model(self) -> pin.Model:
+        return self.robot.model
+
+    @property
+    def fallback(self) -> bool:
+        return self.name != "talos"
+
+    @property
+    def contact_frames(self) -> tuple[str, str, str]:
+        """The frames held in place on level 2: both feet and the left hand."""
+        return (self.left_foot, self.right_foot, self.left_hand)
+
+    def placement(self, q: np.ndarray, frame: str) -> pin.SE3:
+        """World placement of a frame at ``q`` (pinocchio, numeric; a copy)."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[self.model.getFrameId(frame)].copy()
+
+    def com(self, q: np.ndarray) -> np.ndarray:
+        return np.array(pin.centerOfMass(self.model, self.data, q))
+
+
+def _symmetric(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """``min(|lower|, |upper|)`` per entry (``inf`` where there is no limit): the symmetric
+    velocity bound the dampers of these scenarios use."""
+    return np.minimum(np.abs(lower), np.abs(upper))
+
+
+def load_humanoid(prefer: str = "talos") -> Humanoid:
+    """Talos (``half_sitting``) when example-robot-data is installed, else the sample humanoid.
+
+    Parameters
+    ----------
+    prefer : {"talos", "sample"}
+        ``"sample"`` forces pinocchio's sample humanoid.
+    """
+    robot = None
+    if prefer == "talos":
+        try:
+            robot = talos()
+            note = "Talos (example-robot-data), half-sitting posture"
+        except RobotModelNotFoundError as exc:
+            note = (f"example-robot-data not installed ({exc.__class__.__name__}): FALLBACK to "
+                    "pinocchio's sample humanoid (pip install example-robot-data for Talos)")
+    else:
+        note = "pinocchio's sample humanoid (--robot sample)"
+    if robot is not None:
+        hum = dict(name="talos", q0=robot.reference_configurations["half_sitting"].copy(),
+                   left_foot="left_sole_link", right_foot="right_sole_link",
+                   left_hand="gripper_left_base_link", right_hand="gripper_right_base_link",
+                   torso="torso_2_link", sole_half=(0.10, 0.065), hand_half=0.03)
+    else:
+        robot = sample_humanoid()
+        q0 = robot.neutral.copy()
+        hum = dict(name="sample_humanoid", q0=q0, left_foot="lleg_effector_body",
+                   right_foot="rleg_effector_body", left_hand="larm_effector_body",
+                   right_hand="rarm_effector_body", torso="chest2_body", sole_half=(0.12, 0.07),
+                   hand_half=0.03)
+    model = robot.model
+    effort = np.abs(np.array(model.effortLimit, dtype=float))
+    effort[effort >= 1e300] = np.inf
+    vel = _symmetric(robot.lower_velocity_limit, robot.upper_velocity_limit)
+    # the free flyer has no actuator and no velocity limit
+    root = robot.joints[1]
+    if root is not None and root.nv == 6:
+        effort[:6] = np.inf
+        vel[:6] = np.inf
+    out = Humanoid(robot=robot, note=note, effort_limit=effort, velocity_limit=vel, size=1.0,
+                   data=model.createData(), **hum)
+    # put the soles on z = 0 and measure the robot
+    sole_z = out.placement(out.q0, out.left_foot).translation[2]
+    if robot.joints[1] is not None and robot.joints[1].nv == 6:
+        out.q0[2] -= sole_z
+    head = max(out.data.oMi[i].translation[2] for i in range(1, model.njoints))
+    pin.framesForwardKinematics(model, out.data, out.q0)
+    out.size = float(max(head - sole_z, 0.5))
+    return out
+
+
+def contact_corners(hum: Humanoid, q: np.ndarray) -> list[tuple[str, np.ndarray]]:
+    """Corners of the contact patches as ``(frame, offset in the frame)``, 4 per contact.
+
+    The patches are rectangles in the world's horizontal plane at ``q``, centred on the
+    frame origin: the soles on the ground, and the left hand's palm on a handle (it can
+    press down on it, with friction sideways). Order: left foot, right foot, left hand;
+    per contact (+x +y), (+x -y), (-x +y), (-x -y) in world axes.
+    """
+    out = []
+    for frame in hum.contact_frames:
+        hx, hy = hum.sole_half if frame != hum.left_hand else (hum.hand_half, hum.hand_half)
+        R = hum.placement(q, frame).rotation
+        for sx in (1.0, -1.0):
+            for sy in (1.0, -1.0):
+                out.append((frame, R.T @ np.array([sx * hx, sy * hy, 0.0])))
+    return out
+
+
+def support_box(hum: Humanoid, q: np.ndarray, margin: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+    """Medial/lateral (x, y) extent of both soles at ``q``, shrunk by ``margin`` (m)."""
+    pts = []
+    for frame in (hum.left_foot, hum.right_foot):
+        M = hum.placement(q, frame)
+        for sx in (1.0, -1.0):
+            for sy in (1.0, -1.0):
+                pts.append(M.translation + np.array([sx * hum.sole_half[0], sy * hum.sole_half[1], 0]))
+    pts = np.array(pts)[:, :2]
+    return pts.min(axis=0) + margin, pts.max(axis=0) - margin
+
+
+def right_hand_goal(hum: Humanoid, q: np.ndarray) -> np.ndarray:
+    """An out-of-reach target up and to the right of the right hand (m)."""
+    p = hum.placement(q, hum.right_hand).translation
+    return p + hum.size * np.array([0.25, -0.55, 0.55])
+
+
+def pose_error(hum: Humanoid, q: np.ndarray, frame: str, target: pin.SE3) -> tuple[float, float]:
+    """Position (m) and orientation (rad) error of a frame at ``q`` with respect to ``target``."""
+    M = hum.placement(q, frame)
+    dp = float(np.linalg.norm(M.translation - target.translation))
+    dr = float(np.linalg.norm(pin.log3(target.rotation.T @ M.rotation)))
+    return dp, dr
+
+
+# ---------------------------------------------------------------------- per-tick log
+@dataclass
+class TickLog:
+    """Per control tick: wall times (s), NIPM iterations, KKT norms, per-level data."""
+
+    step: list = field(default_factory=list)
+    eval: list = field(default_factory=list)
+    solve: list = field(default_factory=list)
+    iterations: list = field(default_factory=list)
+    kkt_max: list = field(default_factory=list)
+    level_iterations: list = field(default_factory=list)
+    level_time: list = field(default_factory=list)
+    level_remaining: list = field(default_factory=list)
+    level_inactive: list = field(default_factory=list)
+    level_f: list = field(default_factory=list)
+    status: list = field(default_factory=list)
+
+    def add(self, step: float, eval_time: float, solve_time: float, res: Result,
+            levels: Sequence[Level] | None = None) -> None:
+        """Record one tick: wall times (s) and the HLSP result ``res``.
+
+        ``levels``: the HLSP that was solved (trust region included), for ``m_inact``.
+        """
+        self.step.append(step)
+        self.eval.append(eval_time)
+        self.solve.append(solve_time)
+        self.iterations.append(res.iterations)
+        self.kkt_max.append(max((lr.kkt_norm for lr in res.levels if lr.iterations), default=0.0))
+        self.level_iterations.append([lr.iterations for lr in res.levels])
+        self.level_time.append([lr.time for lr in res.levels])
+        self.level_remaining.append([lr.n_remaining for lr in res.levels])
+        self.level_f.append([lr.f for lr in res.levels])
+        self.status.append(res.status)
+        if levels is not None:
+            self.level_inactive.append(inactive_counts(levels, res))
+
+    def summary(self) -> dict:
+        """Medians and maxima in ms (the JSON keys of the issue)."""
+        ms = lambda xs: 1e3 * np.asarray(xs)  # noqa: E731
+        it = np.asarray(self.iterations)
+        lt = ms(self.level_time)
+        li = np.asarray(self.level_iterations)
+        return {
+            "median_step_ms": float(np.median(ms(self.step))),
+            "max_step_ms": float(np.max(ms(self.step))),
+            "p95_step_ms": float(np.percentile(ms(self.step), 95)),
+            "median_eval_ms": float(np.median(ms(self.eval))),
+            "max_eval_ms": float(np.max(ms(self.eval))),
+            "median_solve_ms": float(np.median(ms(self.solve))),
+            "max_solve_ms": float(np.max(ms(self.solve))),
+            "median_iterations": float(np.median(it)),
+            "max_iterations": int(it.max()),
+            "median_ms_per_iteration": float(np.median(ms(self.solve) / np.maximum(it, 1))),
+            "max_kkt_norm": float(np.max(self.kkt_max)),
+            "ticks_at_iteration_cap": int(sum(s != "solved" for s in self.status)),
+            "median_level_ms": [float(x) for x in np.median(lt, axis=0)],
+            "median_level_iterations": [float(x) for x in np.median(li, axis=0)],
+            "max_level_iterations": [int(x) for x in li.max(axis=0)],
+        }
+
+
+def inactive_counts(levels: Sequence[Level], res: Result) -> list[int]:
+    """Inequality rows of higher levels carried as inactive constraints into each level.
+
+    The paper's ``m_inact`` (Fig. 6), derived from the per-level results: one-sided
+    inequality rows and finite bounds of levels ``0..k-1`` (bounds on the same variable
+    and side merged, as the solver does), minus the rows that joined an active set (the
+    level's violated rows and the virtual-level activations). Rows that the active set
+    fixes completely (dropped by the solver) are not subtracted, so this is an upper
+    bound.
+    """
+    counts, carried = [], 0
+    bound_sides: set[tuple[int, int]] = set()
+    for lvl, lr in zip(levels, res.levels):
+        counts.append(carried)
+        rows = 0
+        if lvl.A_in is not None and len(lvl.A_in):
+            lb, ub = np.asarray(lvl.lb, float), np.asarray(lvl.ub, float)
+            twin = lb == ub
+            rows += int(np.sum(np.isfinite(lb) & ~twin) + np.sum(np.isfinite(ub) & ~twin))
+        if lvl.x_lb is not None:
+            lb, ub = np.asarray(lvl.x_lb, float), np.asarray(lvl.x_ub, float)
+            for side, vals in ((0, lb), (1, ub)):
+                for i in np.flatnonzero(np.isfinite(vals) & (lb != ub)):
+                    if (int(i), side) not in bound_sides:
+                        bound_sides.add((int(i), side))
+                        rows += 1
+        carried += rows - len(lr.active_in) - len(lr.active_bounds) - lr.n_virtual
+        carried = max(carried, 0)
+    return counts
+
+
+def level_objectives(levels: Sequence[Level], x: np.ndarray) -> np.ndarray:
+    """Objective ``f_k`` of every level at ``x`` (equalities, inequalities and bounds)."""
+    out = np.zeros(len(levels))
+    for k, lvl in enumerate(levels):
+        f = 0.0
+        if lvl.A_eq is not None and len(lvl.A_eq):
+            r = np.asarray(lvl.A_eq) @ x - lvl.b_eq
+            f += float(r @ r)
+        sides = []
+        if lvl.A_in is not None and len(lvl.A_in):
+            sides.append((np.asarray(lvl.A_in) @ x, lvl.lb, lvl.ub))
+        if lvl.x_lb is not None:
+            sides.append((x, lvl.x_lb, lvl.x_ub))
+        for val, lo, up in sides:
+            d = np.where(val > up, val - up, np.where(val < lo, val - lo, 0.0))
+            f += float(d @ d)
+        out[k] = f
+    return out
+
+
+def json_ready(obj):
+    """numpy scalars and arrays to plain Python, for ``json.dumps``."""
+    if isinstance(obj, dict):
+        return {k: json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_ready(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_ready(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+def write_json(path: str | os.PathLike, data: dict) -> Path:
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(json_ready(data), indent=1))
+    return out
+
+
+def print_levels(names: Sequence[str], summary: dict, residuals: Sequence[float] | None = None,
+                 residual_label: str = "final residual") -> None:
+    """Per level: median time, median/max NIPM iterations (and a residual column)."""
+    head = f"  {'level':28s} {'median ms':>9s} {'it med':>6s} {'it max':>6s}"
+    if residuals is not None:
+        head += f" {residual_label:>15s}"
+    print(head)
+    for k, name in enumerate(names):
+        line = (f"  {name:28s} {summary['median_level_ms'][k]:9.3f} "
+                f"{summary['median_level_iterations'][k]:6.1f} {summary['max_level_iterations'][k]:6d}")
+        if residuals is not None:
+            line += f" {residuals[k]:15.3e}" if k < len(residuals) else ""
+        print(line)
+
+
+# ---------------------------------------------------------------------- plots
+def pyplot():
+    """matplotlib.pyplot with the Agg backend, or None (with a message) when missing."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib not installed (pip install -e '.[plot]'): no figures")
+        return None
+    return plt
+
+
+def plot_solver_ticks(path: Path, log: TickLog, title: str, budget_ms: float | None = None,
+                      marks: Sequence[tuple[int, str]] = ()) -> Path | None:
+    """Paper Figs. 3/4: per tick the times, NIPM iterations, time per iteration, max KKT norm."""
+    plt = pyplot()
+    if plt is None:
+        return None
+    t = np.arange(len(log.step))
+    it = np.asarray(log.iterations)
+    fig, ax = plt.subplots(4, 1, figsize=(7, 8), sharex=True)
+    ax[0].plot(t, 1e3 * np.asarray(log.step), lw=0.8, label="step (eval + solve)")
+    ax[0].plot(t, 1e3 * np.asarray(log.solve), lw=0.8, label="NIPM solve")
+    ax[0].plot(t, 1e3 * np.asarray(log.eval), lw=0.8, label="evaluation")
+    if budget_ms is not None:
+        ax[0].axhline(budget_ms, color="k", ls="--", lw=0.8, label=f"budget {budget_ms:g} ms")
+    ax[0].set_ylabel("time (ms)")
+    ax[0].set_yscale("log")
+    ax[0].legend(fontsize=7, ncol=2)
+    ax[1].plot(t, it, lw=0.8, color="C3")
+    ax[1].set_ylabel("NIPM iterations")
+    ax[2].plot(t, 1e3 * np.asarray(log.solve) / np.maximum(it, 1), lw=0.8, color="C4")
+    ax[2].set_ylabel("ms / iteration")
+    ax[3].semilogy(t, np.maximum(np.asarray(log.kkt_max), 1e-18), lw=0.8, color="C5")
+    ax[3].set_ylabel("max KKT norm")
+    ax[3].set_xlabel("control tick")
+    for a in ax:
+        a.grid(alpha=0.3)
+        for tick, label in marks:
+            a.axvline(tick, color="gray", ls=":", lw=0.8)
+    for tick, label in marks:
+        ax[0].annotate(label, (tick, ax[0].get_ylim()[1]), fontsize=7, va="top", ha="left")
+    ax[0].set_title(title, fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path, plt)
+
+
+def plot_levels(path: Path, log: TickLog, names: Sequence[str], title: str) -> Path | None:
+    """Paper Fig. 6: per level, NIPM iterations, remaining variables n_r, inactive rows."""
+    plt = pyplot()
+    if plt is None:
+        return None
+    li = np.asarray(log.level_iterations)
+    nr = np.asarray(log.level_remaining)
+    rows = 3 if log.level_inactive else 2
+    fig, ax = plt.subplots(rows, 1, figsize=(7, 2.2 * rows + 0.6), sharex=True)
+    t = np.arange(li.shape[0])
+    for k, name in enumerate(names):
+        ax[0].plot(t, li[:, k], lw=0.8, label=f"{k}: {name}")
+        ax[1].plot(t, nr[:, k], lw=0.8)
+        if log.level_inactive:
+            ax[2].plot(t, np.asarray(log.level_inactive)[:, k], lw=0.8)
+    ax[0].set_ylabel("iterations")
+    ax[0].legend(fontsize=6, ncol=3)
+    ax[1].set_ylabel("remaining variables n_r")
+    if log.level_inactive:
+        ax[2].set_ylabel("inactive rows m_inact")
+    ax[-1].set_xlabel("control tick")
+    for a in ax:
+        a.grid(alpha=0.3)
+    ax[0].set_title(title, fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path, plt)
+
+
+def _segments(hum: Humanoid, q: np.ndarray) -> list[np.ndarray]:
+    """Stick-figure segments: parent joint -> joint, and joint -> hand and sole frames."""
+    model, data = hum.model, hum.data
+    pin.framesForwardKinematics(model, data, q)
+    segs = []
+    for i in range(2, model.njoints):
+        segs.append(np.array([data.oMi[model.parents[i]].translation, data.oMi[i].translation]))
+    for frame in (hum.left_foot, hum.right_foot, hum.left_hand, hum.right_hand, hum.torso):
+        fid = model.getFrameId(frame)
+        segs.append(np.array([data.oMi[model.frames[fid].parentJoint].translation,
+                              data.oMf[fid].translation]))
+    return segs
+
+
+def plot_postures(path: Path, hum: Humanoid, q_start: np.ndarray, q_end: np.ndarray,
+                  title: str, goal: np.ndarray | None = None,
+                  extra: dict[str, np.ndarray] | None = None) -> Path | None:
+    """Stick figures of the start (grey) and final (blue) posture, back and side views.
+
+    ``goal``: the right-hand target (red star); ``extra``: labelled points to mark.
+    """
+    plt = pyplot()
+    if plt is None:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(8, 4.6))
+    views = [("back view (from -x): its right on the right", 1, "y (m)"),
+             ("side view (from -y)", 0, "x (m)")]
+    for ax, (name, h_axis, xlabel) in zip(axes, views):
+        for q, color, lw, label in ((q_start, "0.7", 1.0, "start"), (q_end, "C0", 1.6, "final")):
+            for k, s in enumerate(_segments(hum, q)):
+                ax.plot(s[:, h_axis], s[:, 2], color=color, lw=lw, label=label if k == 0 else None)
+            for frame, marker in ((hum.left_hand, "s"), (hum.right_hand, "o")):
+                p = hum.placement(q, frame).translation
+                ax.plot(p[h_axis], p[2], marker, color=color, ms=4)
+        if goal is not None:
+            ax.plot(goal[h_axis], goal[2], "*", color="C3", ms=11, label="right-hand target")
+        for label, p in (extra or {}).items():
+            ax.plot(p[h_axis], p[2], "x", ms=7, label=label)
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_aspect("equal")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("z (m)")
+        ax.set_title(name, fontsize=9)
+        ax.grid(alpha=0.3)
+        if h_axis == 1:
+            ax.invert_xaxis()  # seen from behind: y grows to the left
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path, plt)
+
+
+def _save(fig, path: Path, plt) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
