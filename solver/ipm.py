@@ -118,6 +118,7 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
     kkt = np.inf
     converged = False
     last_try = np.inf
+    failed_guess = None
     has_fixed = fixed is not None and fixed.shape[0] > 0
     if me == 0 and mi and np.all(r0 >= 0.0):
         # every row already holds: z = 0 is optimal (f = 0), e.g. joint limits
@@ -157,8 +158,14 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         # higher row inactive, e.g. contacts already held: try its plain least-squares
         # step before any Newton iteration (one round, no active-set steps)
         first = it == 0 and ne == 0 and me > 0
-        if options.polish and mi and (first or last or (compn < options.polish_trigger
-                                                        and compn < 0.1 * last_try)):
+        attempt = options.polish and mi and (first or last or (compn < options.polish_trigger
+                                                               and compn < 0.1 * last_try))
+        if attempt and not (first or last):
+            # the active set the pairs suggest (as polish_level guesses it): retrying an
+            # unchanged guess that failed before would only fail again
+            guess = np.concatenate((lam[:ne] > w[:ne], w[ne:] < 1e-2 * lam[ne:]))
+            attempt = failed_guess is None or not np.array_equal(guess, failed_guess)
+        if attempt:
             if not first:
                 last_try = compn
             # at the iteration cap, let the refinement take more active-set steps
@@ -168,6 +175,8 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
                 return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
                                       iterations=iterations, kkt_norm=pp.kkt_norm,
                                       converged=True, polished=True)
+            if not (first or last):
+                failed_guess = guess
         if last:
             kkt, converged = kkt_test()
             break
