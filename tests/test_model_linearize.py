@@ -298,19 +298,26 @@ def test_manifold_coordinates_moved_additively_become_bounds():
 
 # --------------------------------------------------------------------------- with the solver
 
-def test_design_example_solves():
-    """The DESIGN.md section 4 hierarchy on a 3-link arm: a Gauss-Newton loop reaches the target."""
-    def fk3(q):
-        a = ca.cumsum(q)
-        return ca.vertcat(ca.sum1(ca.cos(a)), ca.sum1(ca.sin(a)))
+def _fk3(q):
+    a = ca.cumsum(q)
+    return ca.vertcat(ca.sum1(ca.cos(a)), ca.sum1(ca.sin(a)))
 
+
+def _design_arm():
+    """The DESIGN.md section 4 hierarchy on a 3-link arm; returns (prob, q)."""
     h = hm.Hierarchy()
     q = h.variable("q", 3)
     target = h.parameter("target", 2)
     h.add_level(hm.bounded(-2.0, q, 2.0), name="joint limits")
-    h.add_level(fk3(q) == target, name="reach")
+    h.add_level(_fk3(q) == target, name="reach")
     h.add_level(q == 0, name="rest")
-    prob = h.compile()
+    return h.compile(), q
+
+
+def test_design_example_solves():
+    """The DESIGN.md section 4 hierarchy on a 3-link arm: a Gauss-Newton loop reaches the target."""
+    prob, q = _design_arm()
+    fk3 = _fk3
     u = np.array([0.3, 0.3, 0.3])
     params = {"target": [2.5, 1.0]}
     for _ in range(30):
@@ -323,17 +330,8 @@ def test_design_example_solves():
 
 def test_solve_and_controller_delegate_to_s_hlsp():
     """prob.solve / prob.controller (DESIGN section 4) on a reachable 3-link target."""
-    def fk3(q):
-        a = ca.cumsum(q)
-        return ca.vertcat(ca.sum1(ca.cos(a)), ca.sum1(ca.sin(a)))
-
-    h = hm.Hierarchy()
-    q = h.variable("q", 3)
-    target = h.parameter("target", 2)
-    h.add_level(hm.bounded(-2.0, q, 2.0), name="joint limits")
-    h.add_level(fk3(q) == target, name="reach")
-    h.add_level(q == 0, name="rest")
-    prob = h.compile()
+    prob, q = _design_arm()
+    fk3 = _fk3
     params = {"target": [2.0, 1.0]}
     res = prob.solve(np.array([0.3, 0.3, 0.3]), params)
     assert res.levels[1].residual_norm < 1e-8
