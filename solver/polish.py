@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 
 from scipy.linalg import lapack
@@ -94,7 +95,9 @@ def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
     stage = nullspace_basis(C, np.ones(C.shape[0]), options.rank_tol) if C.shape[0] else None
     if stage is None:
         if O.shape[0]:
-            z += lstsq_basic(O, -(O @ z + o0), options.rank_tol)
+            # minimum-norm correction: the smallest move keeps the other rows where they are
+            z += scipy.linalg.lstsq(O, -(O @ z + o0), cond=options.rank_tol, lapack_driver="gelsy",
+                                    check_finite=False)[0]
         return z
     z += stage.particular_solution(-(C @ z0 + c0))
     Z = stage.Z
