@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import lapack
 
-__all__ = ["NullspaceStage", "nullspace_basis", "upper_solve", "lstsq_basic"]
+__all__ = ["NullspaceStage", "nullspace_basis", "upper_solve", "lstsq_basic", "lstsq_min_norm"]
 
 
 def upper_solve(R: np.ndarray, b: np.ndarray, trans: bool = False) -> np.ndarray:
@@ -27,6 +27,20 @@ def upper_solve(R: np.ndarray, b: np.ndarray, trans: bool = False) -> np.ndarray
     if info < 0:  # pragma: no cover - argument error
         raise RuntimeError(f"dtrtrs failed with info={info}")
     return y
+
+
+def lstsq_min_norm(M: np.ndarray, b: np.ndarray, rank_tol: float) -> np.ndarray:
+    """The minimum-norm least-squares solution of ``M y ~ b`` (LAPACK dgelsy)."""
+    m, k = M.shape
+    if m == 0 or k == 0:
+        return np.zeros(k)
+    rhs = np.zeros((max(m, k), 1))
+    rhs[:m, 0] = b
+    lwork = max(1, 2 * min(m, k) + 3 * k + 1, 2 * min(m, k) + 1) + 64 * k
+    _, x, _, _, info = lapack.dgelsy(M, rhs, np.zeros(k, dtype=np.int32), rank_tol, lwork)
+    if info != 0:  # pragma: no cover - argument error
+        raise RuntimeError(f"dgelsy failed with info={info}")
+    return x[:k, 0]
 
 
 def lstsq_basic(M: np.ndarray, b: np.ndarray, rank_tol: float) -> np.ndarray:

@@ -25,12 +25,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 import scipy.optimize
 
 from scipy.linalg import lapack
 
-from .nullspace import lstsq_basic, nullspace_basis
+from .nullspace import lstsq_basic, lstsq_min_norm, nullspace_basis
 
 __all__ = ["PolishedPoint", "polish_level"]
 
@@ -96,8 +95,7 @@ def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
     if stage is None:
         if O.shape[0]:
             # minimum-norm correction: the smallest move keeps the other rows where they are
-            z += scipy.linalg.lstsq(O, -(O @ z + o0), cond=options.rank_tol, lapack_driver="gelsy",
-                                    check_finite=False)[0]
+            z += lstsq_min_norm(O, -(O @ z + o0), options.rank_tol)
         return z
     z += stage.particular_solution(-(C @ z0 + c0))
     Z = stage.Z
