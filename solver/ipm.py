@@ -170,7 +170,8 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
                 last_try = compn
             # at the iteration cap, let the refinement take more active-set steps
             pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, w, lam, options, fixed,
-                              rounds=min(mi + 3, 30) if last else (1 if first else 3))
+                              rounds=min(mi + 3, 30) if last else (1 if first else 3),
+                              min_norm=first)
             if pp is not None:
                 return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
                                       iterations=iterations, kkt_norm=pp.kkt_norm,

@@ -75,12 +75,14 @@ def _independent_rows(C: np.ndarray, priority: np.ndarray, rank_tol: float) -> n
     return np.sort(ok[jpvt[:rank] - 1])
 
 
-def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
+def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options, min_norm=False):
     """``min ||E z + r_eq0||^2 + ||A_V z + r0_V||^2`` s.t. ``A_S z + r0_S = 0`` (and
     ``fixed (z - z0) = 0``), as a small correction of ``z0`` by the nullspace method.
 
     The level's rows need not determine every direction; the free ones stay where
-    the interior point kept them.
+    the interior point kept them. With ``min_norm`` and no constraint row, the
+    correction is the minimum-norm one (a whole step from a point the IPM has not
+    moved yet: the smallest move leaves the other rows where they are).
     """
     O = np.vstack((E, A[V]))
     o0 = np.concatenate((r_eq0, r0[V]))
@@ -94,8 +96,8 @@ def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
     stage = nullspace_basis(C, np.ones(C.shape[0]), options.rank_tol) if C.shape[0] else None
     if stage is None:
         if O.shape[0]:
-            # minimum-norm correction: the smallest move keeps the other rows where they are
-            z += lstsq_min_norm(O, -(O @ z + o0), options.rank_tol)
+            solve_ls = lstsq_min_norm if min_norm else lstsq_basic
+            z += solve_ls(O, -(O @ z + o0), options.rank_tol)
         return z
     z += stage.particular_solution(-(C @ z0 + c0))
     Z = stage.Z
@@ -106,7 +108,7 @@ def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
 
 
 def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
-                 fixed=None, rounds: int = 3) -> PolishedPoint | None:
+                 fixed=None, rounds: int = 3, min_norm: bool = False) -> PolishedPoint | None:
     """Try to turn an interior point into the exact optimum of the level.
 
     Parameters are those of :func:`solver.ipm.solve_level` plus the current
@@ -114,7 +116,8 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     change (explicit active rows of the Schur form). ``rounds`` bounds the primal
     active-set steps taken from the guess: rows the candidate breaks join it,
     violated rows it satisfies leave it, a saturated row with a negative
-    multiplier is released. Returns None when no candidate passed the KKT check.
+    multiplier is released. ``min_norm`` asks for the minimum-norm step when no row
+    is guessed saturated. Returns None when no candidate passed the KKT check.
     """
     elastic = gamma > 0.0
     # clearly saturated only: degenerate rows (w and lam vanishing together) stay inequalities
@@ -129,7 +132,7 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         # more saturated rows than directions (many bounds): enforce an independent
         # subset, the most clearly saturated first; the others are checked below
         S_eq = S[_independent_rows(A[S], confidence[S], options.rank_tol)] if S.size > 1 else S
-        z = _equality_constrained_lsq(E, r_eq0, A, r0, z0, S_eq, V, fixed, options)
+        z = _equality_constrained_lsq(E, r_eq0, A, r0, z0, S_eq, V, fixed, options, min_norm)
         r = A @ z + r0
         # KKT check of the level's convex problem; on failure, one active-set step
         broken = ~sat & ~viol & (r < -feas_tol)
