@@ -17,12 +17,6 @@ from solver.sequential import Controller, SequentialResult, StepInfo, TrustRegio
 __all__ = ["HierarchyController", "solve_hierarchy"]
 
 
-def _trust_region(trust_radius: float, trust_region: TrustRegion | None) -> TrustRegion:
-    if trust_region is not None:
-        return trust_region
-    return TrustRegion(radius=float(trust_radius), max_radius=max(1.0, float(trust_radius)))
-
-
 def solve_hierarchy(problem, u0: Any, params: Mapping[str, Any] | None = None,
                     max_iter: int = 100, tol: float = 1e-8, trust_radius: float = 0.1,
                     trust_region: TrustRegion | None = None, method: str = "auto",
@@ -53,7 +47,7 @@ def solve_hierarchy(problem, u0: Any, params: Mapping[str, Any] | None = None,
     u0 = np.asarray(u0, dtype=float).reshape(-1)
     return solve_sequential(lambda u: problem.linearize(u, params), problem.integrate, u0,
                             problem.nx, max_iter=max_iter, tol=tol,
-                            trust_region=_trust_region(trust_radius, trust_region),
+                            trust_region=trust_region or trust_radius,
                             method=method, options=options)
 
 
@@ -82,7 +76,7 @@ class HierarchyController:
         self.problem = problem
         self._params: Mapping[str, Any] | None = None
         self._inner = Controller(lambda u: problem.linearize(u, self._params), problem.integrate,
-                                 problem.nx, _trust_region(trust_radius, trust_region),
+                                 problem.nx, trust_region or trust_radius,
                                  method=method, options=options)
 
     @property

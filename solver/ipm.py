@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from .nullspace import lstsq_basic
-from .polish import polish_level
+from .polish import guessed_active_set, polish_level
 
 __all__ = ["LevelIPMResult", "solve_level"]
 
@@ -90,9 +90,8 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
     r = r0.copy()
     gamma = np.zeros(mi)
     gamma[:ne] = 1.0
-    s2 = np.ones(mi)
-    s2[:ne] = row_scale[:ne] ** 2
-    inv_s2 = 1.0 / s2
+    inv_s2 = np.ones(mi)
+    inv_s2[:ne] = 1.0 / row_scale[:ne] ** 2
 
     # starting point: elastic rows are primal feasible by construction
     # (r = max(r,0) - max(-r,0)), shifted by a tenth of their norm; hard rows
@@ -161,9 +160,8 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         attempt = options.polish and mi and (first or last or (compn < options.polish_trigger
                                                                and compn < 0.1 * last_try))
         if attempt and not (first or last):
-            # the active set the pairs suggest (as polish_level guesses it): retrying an
-            # unchanged guess that failed before would only fail again
-            guess = np.concatenate((lam[:ne] > w[:ne], w[ne:] < 1e-2 * lam[ne:]))
+            # retrying an unchanged guess that failed before would only fail again
+            guess = np.concatenate(guessed_active_set(gamma, w, lam))
             attempt = failed_guess is None or not np.array_equal(guess, failed_guess)
         if attempt:
             if not first:

@@ -42,29 +42,32 @@ class NormalForm:
         self.M = np.empty((nr, nr))
         self.diag = np.arange(nr)
 
+    def _assemble(self, inv: np.ndarray | None = None) -> np.ndarray:
+        """``E^T E + B^T B`` in ``self.M``, scaled by ``inv`` on both sides when given."""
+        M = self.M
+        np.matmul(self.B.T, self.B, out=M)
+        M += self.EtE
+        if inv is not None:
+            M *= np.outer(inv, inv)
+        return M
+
     def factor(self, d: np.ndarray) -> None:
         """Factor ``E^T E + A^T diag(d) A`` (rows scaled by ``sqrt(d)``, then one product)."""
-        B, M = self.B, self.M
-        np.multiply(self.A, np.sqrt(d)[:, None], out=B)
-        np.matmul(B.T, B, out=M)
-        M += self.EtE
+        np.multiply(self.A, np.sqrt(d)[:, None], out=self.B)
+        M = self._assemble()
         s = np.sqrt(M.diagonal())
         s[s == 0.0] = 1.0
         inv = 1.0 / s
         M *= np.outer(inv, inv)
         reg = self.reg
-        diag = M.reshape(-1)[:: M.shape[0] + 1]
         for _ in range(8):
-            diag += reg
+            M.reshape(-1)[:: M.shape[0] + 1] += reg
             # M is symmetric: hand LAPACK the Fortran-ordered transpose, no copy
             c, info = lapack.dpotrf(M.T, lower=0, clean=0, overwrite_a=1)
             if info == 0:
                 break
             # rebuild the destroyed matrix and retry with more regularisation
-            np.matmul(B.T, B, out=M)
-            M += self.EtE
-            M *= np.outer(inv, inv)
-            diag = M.reshape(-1)[:: M.shape[0] + 1]
+            M = self._assemble(inv)
             reg = max(reg * 1e3, 1e-14)
         else:  # pragma: no cover - equilibrated PSD matrix with reg ~1e10 always factors
             raise np.linalg.LinAlgError("normal equations could not be factorised")

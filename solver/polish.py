@@ -107,6 +107,17 @@ def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options, min_nor
     return z
 
 
+def guessed_active_set(gamma: np.ndarray, w: np.ndarray, lam: np.ndarray):
+    """The active set an interior point suggests: ``(saturated, violated)`` masks.
+
+    Hard rows count as saturated only when clearly so (degenerate rows, whose slack
+    and multiplier vanish together, stay inequalities); elastic rows are violated
+    when their multiplier (the violation) exceeds their slack.
+    """
+    elastic = gamma > 0.0
+    return ~elastic & (w < 1e-2 * lam), elastic & (lam > w)
+
+
 def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
                  fixed=None, rounds: int = 3, min_norm: bool = False) -> PolishedPoint | None:
     """Try to turn an interior point into the exact optimum of the level.
@@ -120,9 +131,7 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     is guessed saturated. Returns None when no candidate passed the KKT check.
     """
     elastic = gamma > 0.0
-    # clearly saturated only: degenerate rows (w and lam vanishing together) stay inequalities
-    sat = ~elastic & (w < 1e-2 * lam)
-    viol = elastic & (lam > w)
+    sat, viol = guessed_active_set(gamma, w, lam)
     feas_tol = 1e-9 * (row_scale + np.abs(r0))
     nf = 0 if fixed is None else fixed.shape[0]
     confidence = np.log10(np.maximum(lam, 1e-300) / np.maximum(w, 1e-300))

@@ -40,7 +40,7 @@ from .options import Options
 
 __all__ = ["TrustRegion", "Controller", "StepInfo", "SequentialResult", "LevelResidual",
            "solve_sequential",
-           "adapt_radius", "level_objectives_at_zero", "reduction_ratio"]
+           "adapt_radius", "as_trust_region", "level_objectives_at_zero", "reduction_ratio"]
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +84,14 @@ class TrustRegion:
             raise ValueError("TrustRegion needs 0 <= accept <= poor < good")
         if not (self.grow > 1 and 0 < self.shrink < 1):
             raise ValueError("TrustRegion needs grow > 1 and 0 < shrink < 1")
+
+
+def as_trust_region(trust_region: "TrustRegion | float") -> "TrustRegion":
+    """A :class:`TrustRegion`, or the default rule starting from a given radius."""
+    if isinstance(trust_region, TrustRegion):
+        return trust_region
+    radius = float(trust_region)
+    return TrustRegion(radius=radius, max_radius=max(1.0, radius))
 
 
 def adapt_radius(radius: float, ratio: float | None, hit_radius: bool, tr: TrustRegion) -> float:
@@ -270,9 +278,7 @@ class Controller:
         self.linearize = linearize
         self.retract = retract
         self.nx = int(nx)
-        self.trust_region = (trust_region if isinstance(trust_region, TrustRegion)
-                             else TrustRegion(radius=float(trust_region),
-                                              max_radius=max(1.0, float(trust_region))))
+        self.trust_region = as_trust_region(trust_region)
         self.radius = self.trust_region.radius
         self.method = method
         self.options = options or Options()
@@ -378,8 +384,7 @@ def solve_sequential(linearize: Linearize, retract: Retract, u0: np.ndarray, nx:
     -------
     SequentialResult
     """
-    tr = (trust_region if isinstance(trust_region, TrustRegion)
-          else TrustRegion(radius=float(trust_region), max_radius=max(1.0, float(trust_region))))
+    tr = as_trust_region(trust_region)
     if max_iter < 1:
         raise ValueError(f"max_iter must be >= 1, got {max_iter}")
     options = options or Options()
