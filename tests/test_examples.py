@@ -74,6 +74,8 @@ def test_humanoid_dynamics(tmp_path, robot):
     assert data["max_contact_position_error_m"] < 1e-4
 
 
+@pytest.mark.skipif(not _talos_available(), reason="the push scenario is set up for Talos; "
+                    "pinocchio's sample humanoid loses its feet (install example-robot-data)")
 def test_push_recovery(tmp_path):
     data = run_example("push_recovery", tmp_path, "--steps", "6", "--push-tick", "2",
                        "--push-ticks", "2", "--lower-ticks", "0", "6")
