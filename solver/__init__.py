@@ -9,6 +9,7 @@ from .nipm import solve
 from .options import Options
 from .result import LevelMultipliers, LevelResult, Result
 from .threads import single_blas_thread
+from .warm_start import WarmStart
 
 __all__ = ["Level", "Options", "Result", "LevelResult", "LevelMultipliers", "solve",
-           "single_blas_thread"]
+           "single_blas_thread", "WarmStart"]

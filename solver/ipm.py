@@ -52,7 +52,7 @@ def _max_step(x: np.ndarray, dx: np.ndarray) -> float:
 
 
 def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
-                fixed=None) -> LevelIPMResult:
+                fixed=None, guess=None) -> LevelIPMResult:
     """Run the interior-point method of one level.
 
     Parameters
@@ -76,6 +76,9 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
     fixed : (ma, nr) array, optional
         Rows every step must leave unchanged (the Schur form's active rows);
         used by the active-set refinement.
+    guess : tuple of two bool arrays, optional
+        Warm start (:mod:`solver.warm_start`): masks of the rows guessed saturated
+        and violated, tried by the active-set refinement before any iteration.
 
     Returns
     -------
@@ -126,6 +129,15 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         w[:] = r0
         return LevelIPMResult(z=z, r_eq=r_eq, r=r, w=w.copy(), lam=lam.copy(), iterations=0,
                               kkt_norm=0.0, converged=True)
+    first_guess = True  # the plain least-squares step is still worth a try
+    if guess is not None and options.polish and mi:
+        pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, w, lam, options, fixed,
+                          rounds=10, guess=guess)
+        if pp is not None:
+            return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
+                                  iterations=0, kkt_norm=pp.kkt_norm, converged=True,
+                                  polished=True)
+        first_guess = bool(np.any(guess[0]) or np.any(guess[1]))  # else it was that step
     linear.begin(E, A)
 
     def kkt_test():
@@ -156,7 +168,7 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         # a level of equalities only (besides the higher levels' rows) often leaves every
         # higher row inactive, e.g. contacts already held: try its plain least-squares
         # step before any Newton iteration (one round, no active-set steps)
-        first = it == 0 and ne == 0 and me > 0
+        first = it == 0 and ne == 0 and me > 0 and first_guess
         attempt = options.polish and mi and (first or last or (compn < options.polish_trigger
                                                                and compn < 0.1 * last_try))
         if attempt and not (first or last):
@@ -168,8 +180,7 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
                 last_try = compn
             # at the iteration cap, let the refinement take more active-set steps
             pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, w, lam, options, fixed,
-                              rounds=min(mi + 3, 30) if last else (1 if first else 3),
-                              min_norm=first)
+                              rounds=min(mi + 3, 30) if last else (1 if first else 3))
             if pp is not None:
                 return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
                                       iterations=iterations, kkt_norm=pp.kkt_norm,

@@ -14,6 +14,7 @@ from .subspace import NullspaceSubspace, SchurSubspace
 from .options import METHODS, Options
 from .result import LevelMultipliers, LevelResult, Result
 from .standard_form import SRC_BOUND, SRC_EQ, SRC_IN, StandardLevel, standardize
+from .warm_start import WarmStart, row_keys
 
 __all__ = ["solve"]
 
@@ -21,7 +22,7 @@ log = logging.getLogger(__name__)
 
 
 def solve(levels: list[Level], method: str = "auto", options: Options | None = None,
-          n: int | None = None) -> Result:
+          n: int | None = None, warm_start: WarmStart | None = None) -> Result:
     """Solve a hierarchical least-squares program.
 
     Parameters
@@ -35,6 +36,11 @@ def solve(levels: list[Level], method: str = "auto", options: Options | None = N
     options : Options, optional
     n : int, optional
         Number of variables, needed only when no level has any row.
+    warm_start : WarmStart, optional
+        The active sets of a previous, similar problem (``Result.warm_start``):
+        each level first tries its previous active set, accepted only when it
+        passes the level's KKT check (see :mod:`solver.warm_start`). Needs
+        ``options.polish``.
 
     Returns
     -------
@@ -50,15 +56,22 @@ def solve(levels: list[Level], method: str = "auto", options: Options | None = N
     options = Options() if options is None else options
     if not isinstance(options, Options):
         raise ValueError(f"options must be solver.Options, got {type(options).__name__}")
+    if warm_start is not None and not isinstance(warm_start, WarmStart):
+        raise ValueError("warm_start must be a solver.WarmStart (Result.warm_start), "
+                         f"got {type(warm_start).__name__}")
     t_start = time.perf_counter()
     levels, n = validate_levels(levels, n)
     std = [standardize(lvl, n) for lvl in levels]
     sizes = [(lvl.n_eq, lvl.n_in, n if lvl.x_lb is not None else 0) for lvl in levels]
-    x, infos, mults = _solve_levels(std, n, method, options, sizes)
-    return _make_result(levels, std, x, infos, mults, options, time.perf_counter() - t_start)
+    record = WarmStart()
+    x, infos, mults = _solve_levels(std, n, method, options, sizes, warm_start, record)
+    res = _make_result(levels, std, x, infos, mults, options, time.perf_counter() - t_start)
+    res.warm_start = record
+    return res
 
 
-def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Options, sizes):
+def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Options, sizes,
+                  warm_start: WarmStart | None = None, record: WarmStart | None = None):
     """Algorithm 1: levels in order, IPM, then active-set assembly (section 3.3)."""
     x = np.zeros(n)
     want_mult = options.multipliers
@@ -104,8 +117,11 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
         r0 = np.concatenate((sl.G @ x - sl.g, inactive.A @ x - inactive.b))
         row_scale = np.concatenate((np.where(sl.g_norm > 0, sl.g_norm, 1.0), np.ones(mh)))
         linear = space.linear_solver(mh, sl.me, mi)
+        own_keys = row_keys(k, sl.g_src, sl.g_idx, sl.g_side)
+        hard_keys = row_keys(inactive.level, inactive.src, inactive.idx, inactive.side)
+        guess = None if warm_start is None else warm_start.guess(k, own_keys, hard_keys)
         res = solve_level(space.project(sl.E, sl.e_norm), sl.E @ x - sl.e, A, r0, mi, row_scale,
-                          linear, options, fixed=space.fixed_rows())
+                          linear, options, fixed=space.fixed_rows(), guess=guess)
         x = x + space.lift(res.z)
         info.update(iterations=res.iterations, kkt=res.kkt_norm, method=linear.name,
                     status="converged" if res.converged else "max_iter")
@@ -124,6 +140,9 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
         info["active_e"] = np.arange(sl.me)
         info["active_g"] = np.flatnonzero(viol)
         info["n_virtual"] = int(np.count_nonzero(act_h))
+        if record is not None:  # rows on their bound (degenerate ones too) and violated rows
+            on_bound = (w_h < 1e-2 * lam_h) | (w_h == 0.0)
+            record.record(k, hard_keys[on_bound], own_keys[lam_g > w_g])
         if k >= last_with_rows:
             # no level below has rows: the active-set update would serve nobody
             info["time"] = time.perf_counter() - t0

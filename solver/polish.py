@@ -75,14 +75,17 @@ def _independent_rows(C: np.ndarray, priority: np.ndarray, rank_tol: float) -> n
     return np.sort(ok[jpvt[:rank] - 1])
 
 
-def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options, min_norm=False):
+def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
     """``min ||E z + r_eq0||^2 + ||A_V z + r0_V||^2`` s.t. ``A_S z + r0_S = 0`` (and
     ``fixed (z - z0) = 0``), as a small correction of ``z0`` by the nullspace method.
 
-    The level's rows need not determine every direction; the free ones stay where
-    the interior point kept them. With ``min_norm`` and no constraint row, the
-    correction is the minimum-norm one (a whole step from a point the IPM has not
-    moved yet: the smallest move leaves the other rows where they are).
+    The level's rows need not determine every direction. The correction is the
+    minimum-norm one (in the coordinates of the constraints' nullspace basis): the
+    smallest move from the interior point leaves the rows outside the guess where
+    the barrier kept them. A basic solution instead moves along arbitrary null
+    directions and breaks those rows (measured on the push scenario: the feet
+    level of hierarchy B took a median 10 Newton iterations with basic
+    corrections, 2 with minimum-norm ones).
     """
     O = np.vstack((E, A[V]))
     o0 = np.concatenate((r_eq0, r0[V]))
@@ -96,13 +99,12 @@ def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options, min_nor
     stage = nullspace_basis(C, np.ones(C.shape[0]), options.rank_tol) if C.shape[0] else None
     if stage is None:
         if O.shape[0]:
-            solve_ls = lstsq_min_norm if min_norm else lstsq_basic
-            z += solve_ls(O, -(O @ z + o0), options.rank_tol)
+            z += lstsq_min_norm(O, -(O @ z + o0), options.rank_tol)
         return z
     z += stage.particular_solution(-(C @ z0 + c0))
     Z = stage.Z
     if Z.shape[1] and O.shape[0]:
-        y = lstsq_basic(O @ Z, -(O @ z + o0), options.rank_tol)
+        y = lstsq_min_norm(O @ Z, -(O @ z + o0), options.rank_tol)
         z += Z @ y
     return z
 
@@ -119,7 +121,7 @@ def guessed_active_set(gamma: np.ndarray, w: np.ndarray, lam: np.ndarray):
 
 
 def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
-                 fixed=None, rounds: int = 3, min_norm: bool = False) -> PolishedPoint | None:
+                 fixed=None, rounds: int = 3, guess=None) -> PolishedPoint | None:
     """Try to turn an interior point into the exact optimum of the level.
 
     Parameters are those of :func:`solver.ipm.solve_level` plus the current
@@ -127,28 +129,51 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     change (explicit active rows of the Schur form). ``rounds`` bounds the primal
     active-set steps taken from the guess: rows the candidate breaks join it,
     violated rows it satisfies leave it, a saturated row with a negative
-    multiplier is released. ``min_norm`` asks for the minimum-norm step when no row
-    is guessed saturated. Returns None when no candidate passed the KKT check.
+    multiplier is released. ``guess``, masks ``(saturated, violated)``, replaces the
+    guess read off ``w`` and ``lam`` (a warm start); the steps from it then add
+    broken rows one at a time, by a ratio test from the last point that kept them
+    all. Returns None when no candidate passed the KKT check.
     """
     elastic = gamma > 0.0
-    sat, viol = guessed_active_set(gamma, w, lam)
+    if guess is None:
+        sat, viol = guessed_active_set(gamma, w, lam)
+    else:
+        sat, viol = guess[0] & ~elastic, guess[1] & elastic
     feas_tol = 1e-9 * (row_scale + np.abs(r0))
     nf = 0 if fixed is None else fixed.shape[0]
     confidence = np.log10(np.maximum(lam, 1e-300) / np.maximum(w, 1e-300))
+    z_cur, r_cur = z0, A @ z0 + r0  # the last point that keeps every hard row
     for _ in range(rounds):
         S = np.flatnonzero(sat)
         V = np.flatnonzero(viol)
         # more saturated rows than directions (many bounds): enforce an independent
         # subset, the most clearly saturated first; the others are checked below
         S_eq = S[_independent_rows(A[S], confidence[S], options.rank_tol)] if S.size > 1 else S
-        z = _equality_constrained_lsq(E, r_eq0, A, r0, z0, S_eq, V, fixed, options, min_norm)
+        z = _equality_constrained_lsq(E, r_eq0, A, r0, z_cur, S_eq, V, fixed, options)
         r = A @ z + r0
         # KKT check of the level's convex problem; on failure, one active-set step
         broken = ~sat & ~viol & (r < -feas_tol)
         if np.any(broken):  # rows outside the guess must hold: they join it
-            sat |= broken & ~elastic
             viol |= broken & elastic
+            hard = broken & ~elastic
+            held = hard & (r_cur >= -feas_tol)
+            if guess is not None and np.any(held):
+                # warm start: a primal active-set step, towards the candidate until
+                # the first hard row that held reaches its bound, adding only that
+                # row (adding every broken row overshoots: on hierarchy A, a warm
+                # start whose one released row made 23 rows break). From an interior
+                # point near the optimum the broken rows are the missing ones: all join.
+                rows = np.flatnonzero(held)
+                t = np.maximum(r_cur[rows], 0.0) / (r_cur[rows] - r[rows])
+                j = int(np.argmin(t))
+                z_cur = z_cur + t[j] * (z - z_cur)
+                r_cur = r_cur + t[j] * (r - r_cur)
+                sat[rows[j]] = True
+                sat |= hard & ~held  # rows broken already before the step
+            else:
+                sat |= hard
             continue
+        z_cur, r_cur = z, r
         released = viol & (r > feas_tol)
         if np.any(released):  # "violated" rows the candidate satisfies leave the guess
             viol &= ~released

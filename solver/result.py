@@ -108,6 +108,9 @@ class Result:
         Wall time of the solve in seconds.
     multipliers : list of LevelMultipliers or None
         Only with ``Options(multipliers=True)``: one entry per level.
+    warm_start : WarmStart or None
+        The active sets this solve ended with, to pass as ``solve(...,
+        warm_start=...)`` to the next, similar problem.
     """
 
     x: np.ndarray
@@ -118,6 +121,7 @@ class Result:
     iterations: int
     time: float
     multipliers: list[LevelMultipliers] | None = None
+    warm_start: object = None
 
     @property
     def nit(self) -> int:

@@ -1,0 +1,139 @@
+"""Warm start (solver.warm_start): the previous solve's active sets as the first guess.
+
+A warm start may only save work: the answer must stay that of a cold start, checked
+against the independent answers (the case files' exact solutions, a DAQP cascade).
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from oracle import assert_lex_equal, qp_cascade
+from solver import Level, Options, WarmStart, solve
+from solver.io import read_case, read_solution
+from test_properties import SETTINGS, hlsps, lex_compare
+
+DATA = Path(__file__).parent / "data"
+CASES = sorted(p.name[: -len(".hlsp.txt")] for p in DATA.glob("*.hlsp.txt"))
+
+
+def perturbed(levels, rng, scale):
+    """The same structure with nearby numbers (a next control tick)."""
+    out = []
+    for lv in levels:
+        kw = {"name": lv.name}
+        for key in ("A_eq", "A_in"):
+            M = getattr(lv, key)
+            if M is not None:
+                kw[key] = M * (1.0 + scale * rng.standard_normal(M.shape))
+        if lv.b_eq is not None:
+            kw["b_eq"] = lv.b_eq + scale * (1 + np.abs(lv.b_eq)) * rng.standard_normal(lv.b_eq.shape)
+        if lv.lb is not None:
+            shift = scale * (1 + np.abs(np.where(np.isfinite(lv.lb), lv.lb, lv.ub)))
+            shift = np.where(np.isfinite(shift), shift, 0.0) * rng.standard_normal(lv.lb.shape)
+            kw["lb"], kw["ub"] = lv.lb + shift, lv.ub + shift
+        if lv.x_lb is not None:
+            shift = scale * rng.standard_normal(lv.x_lb.shape)
+            kw["x_lb"], kw["x_ub"] = lv.x_lb + shift, lv.x_ub + shift
+        out.append(Level(**kw))
+    return out
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if not c.startswith("a_eq")])
+def test_warm_start_from_the_same_problem(case):
+    """Warm-started from its own active sets, a case is still solved exactly, in fewer
+    Newton iterations."""
+    c = read_case(DATA / f"{case}.hlsp.txt")
+    exact = read_solution(DATA / f"{case}.exact.txt")
+    cold = solve(c.levels, n=c.n)
+    warm = solve(c.levels, n=c.n, warm_start=cold.warm_start)
+    assert warm.success, warm.message
+    assert_lex_equal(warm.f, exact.f, 1e-6, case)
+    assert warm.iterations <= cold.iterations
+
+
+def test_warm_start_saves_iterations_on_the_case_set():
+    """On the c cases (inequalities on every level) most levels take no iteration.
+    (The a cases have no inequality: their one Newton step is the least-squares solve.)"""
+    total_cold = total_warm = 0
+    for case in [c for c in CASES if c.startswith("c_")]:
+        c = read_case(DATA / f"{case}.hlsp.txt")
+        cold = solve(c.levels, n=c.n)
+        warm = solve(c.levels, n=c.n, warm_start=cold.warm_start)
+        total_cold += cold.iterations
+        total_warm += warm.iterations
+    assert total_warm < 0.25 * total_cold, (total_warm, total_cold)
+
+
+@pytest.mark.parametrize("case", ["c_mixnp_n38_p5_s1", "c_mixnp_n74_p6_s1", "c_mixnp_n74_p4_s2"])
+def test_warm_start_from_a_nearby_problem(case):
+    """A warm start from a perturbed copy gives the cold answer of the problem itself."""
+    c = read_case(DATA / f"{case}.hlsp.txt")
+    rng = np.random.default_rng(3)
+    before = solve(perturbed(c.levels, rng, 1e-3), n=c.n)
+    cold = solve(c.levels, n=c.n)
+    warm = solve(c.levels, n=c.n, warm_start=before.warm_start)
+    exact = read_solution(DATA / f"{case}.exact.txt")
+    assert warm.success and cold.success
+    assert_lex_equal(warm.f, exact.f, 1e-6, case)
+
+
+def test_warm_start_of_another_shape_is_harmless():
+    """A record from a problem with other levels and sizes names rows that may not
+    exist: the guess is then wrong, never an error."""
+    a = read_case(DATA / "c_mixnp_n20_p3_s2.hlsp.txt")
+    b = read_case(DATA / "c_mixnp_n38_p5_s1.hlsp.txt")
+    exact = read_solution(DATA / "c_mixnp_n38_p5_s1.exact.txt")
+    other = solve(a.levels, n=a.n).warm_start
+    res = solve(b.levels, n=b.n, warm_start=other)
+    assert res.success
+    assert_lex_equal(res.f, exact.f, 1e-6, "foreign warm start")
+    # an empty record is a valid warm start too
+    assert_lex_equal(solve(b.levels, n=b.n, warm_start=WarmStart()).f, exact.f, 1e-6, "empty")
+
+
+def test_warm_start_is_ignored_without_refinement():
+    c = read_case(DATA / "c_mixnp_n20_p3_s2.hlsp.txt")
+    opts = Options(polish=False)
+    cold = solve(c.levels, n=c.n, options=opts)
+    warm = solve(c.levels, n=c.n, options=opts, warm_start=cold.warm_start)
+    assert np.array_equal(cold.x, warm.x)
+
+
+def test_bad_warm_start_raises():
+    with pytest.raises(ValueError, match="warm_start must be a solver.WarmStart"):
+        solve([Level(A_eq=np.eye(2), b_eq=np.ones(2))], warm_start={"saturated": []})
+
+
+def test_record_names_the_rows_that_acted():
+    """A bound pushed by a lower level is recorded as saturated for that level."""
+    levels = [Level(x_lb=-np.ones(2), x_ub=np.ones(2), name="box"),
+              Level(A_eq=np.eye(2), b_eq=np.array([3.0, 0.5]), name="target")]
+    res = solve(levels)
+    assert np.allclose(res.x, [1.0, 0.5])
+    ws = res.warm_start
+    assert ws.saturated[1].size == 1 and ws.violated[1].size == 0
+    again = solve(levels, warm_start=ws)
+    assert again.iterations == 0 and np.allclose(again.x, [1.0, 0.5])
+
+
+@settings(max_examples=400, **SETTINGS)
+@given(hlsps(), st.integers(0, 2**32 - 1), st.sampled_from([1e-6, 1e-3, 1e-1]))
+def test_warm_start_never_changes_the_answer(problem, seed, scale):
+    """Warm-started from a nearby problem's record, a solve that succeeds is never
+    lexicographically worse than a DAQP cascade, nor different from the cold solve."""
+    levels, n = problem
+    before = solve(perturbed(levels, np.random.default_rng(seed), scale), n=n)
+    warm = solve(levels, n=n, warm_start=before.warm_start)
+    cold = solve(levels, n=n)
+    assert np.all(np.isfinite(warm.x))
+    if not (warm.success and cold.success):
+        return
+    floor = 1e-15  # see test_every_method_agrees_with_auto
+    assert lex_compare(np.maximum(warm.f, floor), np.maximum(cold.f, floor), 1e-5, 1e-5) == 0, (
+        warm.f, cold.f)
+    _, f_ref = qp_cascade(levels, n)
+    assert lex_compare(warm.f, f_ref) <= 0, (warm.f, f_ref)
