@@ -340,7 +340,7 @@ class CompiledHierarchy:
         """A real-time S-HLSP controller: ``ctrl.step(u, params)`` makes one step.
 
         Delegates to :class:`hlsp_model.sequential.HierarchyController`
-        (keywords ``trust_region``, ``method``, ``options``).
+        (keywords ``trust_region``, ``method``, ``options``, ``warm_start``).
         """
         from .sequential import HierarchyController
 

@@ -63,6 +63,9 @@ class HierarchyController:
         Full radius rule (overrides ``trust_radius``).
     method, options
         HLSP method and options.
+    warm_start : bool
+        Start every HLSP from the previous tick's active sets (same answer, usually
+        less work; see :mod:`solver.warm_start`).
 
     Attributes
     ----------
@@ -72,12 +75,12 @@ class HierarchyController:
     """
 
     def __init__(self, problem, trust_radius: float = 0.1, trust_region: TrustRegion | None = None,
-                 method: str = "auto", options: Options | None = None):
+                 method: str = "auto", options: Options | None = None, warm_start: bool = True):
         self.problem = problem
         self._params: Mapping[str, Any] | None = None
         self._inner = Controller(lambda u: problem.linearize(u, self._params), problem.integrate,
                                  problem.nx, trust_region or trust_radius,
-                                 method=method, options=options)
+                                 method=method, options=options, warm_start=warm_start)
 
     @property
     def last(self) -> StepInfo | None:

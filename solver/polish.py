@@ -29,7 +29,7 @@ import scipy.optimize
 
 from scipy.linalg import lapack
 
-from .nullspace import lstsq_basic, lstsq_min_norm, nullspace_basis
+from .nullspace import lstsq_min_norm, upper_solve
 
 __all__ = ["PolishedPoint", "polish_level"]
 
@@ -58,55 +58,56 @@ def _nonnegative_multipliers(C: np.ndarray, grad: np.ndarray, lam: np.ndarray) -
     return True
 
 
-def _independent_rows(C: np.ndarray, priority: np.ndarray, rank_tol: float) -> np.ndarray:
-    """Indices of a maximal independent subset of the rows of ``C``, high priority first
-    (column-pivoted QR of the transposed, normalised rows scaled by their rank in priority)."""
-    norms = np.sqrt(np.einsum("ij,ij->i", C, C))
-    ok = np.flatnonzero(norms > 0)
-    if ok.size <= 1:
-        return ok
-    order = np.argsort(np.argsort(priority[ok]))          # 0 = least confident
-    weight = 1.0 + order / ok.size                          # in [1, 2): pivoting prefers heavy
-    M = (C[ok] / norms[ok, None] * weight[:, None]).T.copy(order="F")
-    qr, jpvt, tau, _, info = lapack.dgeqp3(M)
-    k = tau.size
-    diag = np.abs(qr.diagonal()[:k])
-    rank = int(np.count_nonzero(diag > rank_tol * diag[0])) if k and diag[0] > 0 else 0
-    return np.sort(ok[jpvt[:rank] - 1])
+class _GuessedRows:
+    """One column-pivoted QR of the rows a guess enforces, transposed:
+    ``(D C)^T P = Q R``, with ``D`` the row scaling that sets the pivoting priority.
 
-
-def _equality_constrained_lsq(E, r_eq0, A, r0, z0, S, V, fixed, options):
-    """``min ||E z + r_eq0||^2 + ||A_V z + r0_V||^2`` s.t. ``A_S z + r0_S = 0`` (and
-    ``fixed (z - z0) = 0``), as a small correction of ``z0`` by the nullspace method.
-
-    The level's rows need not determine every direction. The correction is the
-    minimum-norm one (in the coordinates of the constraints' nullspace basis): the
-    smallest move from the interior point leaves the rows outside the guess where
-    the barrier kept them. A basic solution instead moves along arbitrary null
-    directions and breaks those rows (measured on the push scenario: the feet
-    level of hierarchy B took a median 10 Newton iterations with basic
-    corrections, 2 with minimum-norm ones).
+    The pivots are a maximal independent subset of the rows (highest priority
+    first), ``Q``'s last columns an orthonormal basis of their nullspace, and ``R``
+    gives their multipliers: one factorisation serves the whole round.
     """
-    O = np.vstack((E, A[V]))
-    o0 = np.concatenate((r_eq0, r0[V]))
-    if fixed is not None and fixed.shape[0]:
-        C = np.vstack((fixed, A[S]))
-        c0 = np.concatenate((-(fixed @ z0), r0[S]))
-    else:
-        C = A[S]
-        c0 = r0[S]
-    z = z0.copy()
-    stage = nullspace_basis(C, np.ones(C.shape[0]), options.rank_tol) if C.shape[0] else None
-    if stage is None:
-        if O.shape[0]:
-            z += lstsq_min_norm(O, -(O @ z + o0), options.rank_tol)
-        return z
-    z += stage.particular_solution(-(C @ z0 + c0))
-    Z = stage.Z
-    if Z.shape[1] and O.shape[0]:
-        y = lstsq_min_norm(O @ Z, -(O @ z + o0), options.rank_tol)
-        z += Z @ y
-    return z
+
+    def __init__(self, C: np.ndarray, priority: np.ndarray, rank_tol: float):
+        norms = np.sqrt(np.einsum("ij,ij->i", C, C))
+        ok = np.flatnonzero(norms > 0)
+        order = np.argsort(np.argsort(priority[ok]))        # 0 = lowest priority
+        d = (1.0 + order / max(ok.size, 1)) / norms[ok]     # weights in [1, 2) after normalising
+        if ok.size == 0:  # only zero rows: nothing to enforce (Q = I)
+            ok = np.zeros(1, dtype=int)
+            d = np.zeros(1)
+        self.qr, jpvt, self.tau, _, info = lapack.dgeqp3((C[ok] * d[:, None]).T)
+        if info != 0:  # pragma: no cover - LAPACK argument error
+            raise RuntimeError(f"dgeqp3 failed with info={info}")
+        k = self.tau.size
+        diag = np.abs(self.qr.diagonal()[:k])
+        self.rank = int(np.count_nonzero(diag > rank_tol * diag[0])) if k and diag[0] > 0 else 0
+        piv = jpvt[: self.rank] - 1
+        self.rows = ok[piv]          # the independent rows, in pivot order
+        self.d = d[piv]
+
+    def _q(self, B: np.ndarray, trans: bool) -> np.ndarray:
+        """``Q^T B`` (``trans``) or ``Q B`` for ``B`` with one row per variable."""
+        out, _, info = lapack.dormqr("L", "T" if trans else "N", self.qr[:, : self.tau.size],
+                                     self.tau, B, max(1, 64 * B.shape[1]))
+        return out
+
+    def step(self, O: np.ndarray, o: np.ndarray, c: np.ndarray, rank_tol: float) -> np.ndarray:
+        """The minimum-norm ``dz`` with ``C_rows dz = c_rows`` minimising ``||O dz + o||``."""
+        r = self.rank
+        # Q^T dz = [p; y]: p fixed by the rows, y free (orthonormal nullspace coordinates)
+        p = upper_solve(self.qr[:r, :r], self.d * c[self.rows], trans=True) if r else np.zeros(0)
+        py = np.zeros(self.qr.shape[0])
+        py[:r] = p
+        if O.shape[0] and py.size > r:
+            Wt = self._q(np.asfortranarray(O.T), trans=True)  # (O Q)^T
+            py[r:] = lstsq_min_norm(Wt[r:].T, -(o + Wt[:r].T @ p), rank_tol)
+        return self._q(py[:, None], trans=False)[:, 0]
+
+    def multipliers(self, grad: np.ndarray) -> np.ndarray:
+        """Least-squares ``lam`` of ``C_rows^T lam = grad`` (one per independent row)."""
+        r = self.rank
+        qtg = self._q(grad[:, None].astype(float), trans=True)[:r, 0]
+        return self.d * upper_solve(self.qr[:r, :r], qtg)
 
 
 def guessed_active_set(gamma: np.ndarray, w: np.ndarray, lam: np.ndarray):
@@ -146,10 +147,23 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     for _ in range(rounds):
         S = np.flatnonzero(sat)
         V = np.flatnonzero(viol)
-        # more saturated rows than directions (many bounds): enforce an independent
-        # subset, the most clearly saturated first; the others are checked below
-        S_eq = S[_independent_rows(A[S], confidence[S], options.rank_tol)] if S.size > 1 else S
-        z = _equality_constrained_lsq(E, r_eq0, A, r0, z_cur, S_eq, V, fixed, options)
+        O = np.vstack((E, A[V])) if V.size else E
+        o = O @ z_cur + (np.concatenate((r_eq0, r0[V])) if V.size else r_eq0)
+        rows = None
+        if nf or S.size:
+            # more saturated rows than directions (many bounds): an independent subset
+            # is enforced, the most clearly saturated first; the others are checked below
+            C, c, prio = A[S], -r_cur[S], confidence[S]
+            if nf:  # explicit active rows first, and unmoved
+                C = np.vstack((fixed, C))
+                c = np.concatenate((fixed @ (z0 - z_cur), c))
+                prio = np.concatenate((np.full(nf, np.inf), prio))
+            rows = _GuessedRows(C, prio, options.rank_tol)
+            z = z_cur + rows.step(O, o, c, options.rank_tol)
+        elif O.shape[0]:
+            z = z_cur + lstsq_min_norm(O, -o, options.rank_tol)
+        else:
+            z = z_cur.copy()
         r = A @ z + r0
         # KKT check of the level's convex problem; on failure, one active-set step
         broken = ~sat & ~viol & (r < -feas_tol)
@@ -184,35 +198,36 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
             return None  # dependent saturated rows the others push past their bound
         r_eq = E @ z + r_eq0
         grad = E.T @ r_eq + A[V].T @ r[V]
-        # complementarity: only rows on their bound may carry a multiplier
-        S = S[np.abs(r[S]) <= feas_tol[S]]
-        lam_S = np.zeros(S.size)
-        lam_F = np.zeros(nf)
-        if nf or S.size:
-            CT = np.vstack((fixed, A[S])).T if nf else A[S].T
-            mult = lstsq_basic(CT, grad, options.rank_tol)
-            lam_F, lam_S = mult[:nf], mult[nf:]
-            if np.any(lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S), initial=0.0))):
-                # dependent rows: the basic multipliers may be negative where
-                # non-negative ones exist (only without fixed rows, whose sign is free)
-                basic = lam_S.copy()
-                if nf or not _nonnegative_multipliers(A[S], grad, lam_S):
-                    sat[S[int(np.argmin(basic))]] = False  # release the worst row
-                    continue
-        stat = grad - A[S].T @ np.maximum(lam_S, 0.0)
+        # multipliers of the enforced rows (a basic solution: dependent rows get zero)
+        mult = np.zeros(nf + S.size)
+        if rows is not None and rows.rank:
+            mult[rows.rows] = rows.multipliers(grad)
+        lam_F, lam_S = mult[:nf], mult[nf:]
+        on = np.abs(r[S]) <= feas_tol[S]  # complementarity: only these may carry one
+        if np.any(lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S), initial=0.0))):
+            # dependent rows: the basic multipliers may be negative where non-negative
+            # ones exist (only without fixed rows, whose sign is free)
+            sub = np.zeros(int(np.count_nonzero(on)))
+            if nf or not _nonnegative_multipliers(A[S[on]], grad, sub):
+                sat[S[int(np.argmin(lam_S))]] = False  # release the worst row
+                continue
+            lam_S = np.zeros(S.size)
+            lam_S[on] = sub
+        lam_S = np.maximum(lam_S, 0.0)
+        stat = grad - A[S].T @ lam_S
         if nf:
             stat -= fixed.T @ lam_F
         stat_n = float(np.max(np.abs(stat), initial=0.0))
         # relative to the size of the terms that cancel at the optimum, not of their sum
         terms = np.abs(E).T @ np.abs(r_eq) + np.abs(A[V]).T @ np.abs(r[V])
         if S.size:
-            terms += np.abs(A[S]).T @ np.abs(lam_S)
+            terms += np.abs(A[S]).T @ lam_S
         if stat_n > 1e-8 * (1.0 + float(np.max(terms, initial=0.0))):
             return None
         lam_new = np.zeros(A.shape[0])
-        lam_new[S] = np.maximum(lam_S, 0.0)
+        lam_new[S] = lam_S
         lam_new[V] = -np.minimum(r[V], 0.0)
         w_new = np.maximum(r, 0.0)
-        w_new[S] = 0.0
+        w_new[S[on]] = 0.0
         return PolishedPoint(z=z, r_eq=r_eq, r=r, w=w_new, lam=lam_new, kkt_norm=stat_n)
     return None

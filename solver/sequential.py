@@ -242,9 +242,10 @@ class StepInfo:
     hlsp: object = None
 
 
-def _solve_step(levels, nx, radius, method, options):
+def _solve_step(levels, nx, radius, method, options, warm_start=None):
     t0 = time.perf_counter()
-    res = solve(with_trust_region(levels, nx, radius), method=method, options=options, n=nx)
+    res = solve(with_trust_region(levels, nx, radius), method=method, options=options, n=nx,
+                warm_start=warm_start)
     dt = time.perf_counter() - t0
     dx = res.x
     f_pred = res.f[1:]
@@ -265,6 +266,9 @@ class Controller:
         HLSP method (``"auto"``, ``"nf"``, ``"ls"``, ``"snf"``).
     options : Options, optional
         HLSP options.
+    warm_start : bool
+        Start every HLSP from the previous tick's active sets (see
+        :mod:`solver.warm_start`); the answer is the same, the work usually less.
 
     Notes
     -----
@@ -274,7 +278,7 @@ class Controller:
 
     def __init__(self, linearize: Linearize, retract: Retract, nx: int,
                  trust_region: TrustRegion | float = 0.1, method: str = "auto",
-                 options: Options | None = None):
+                 options: Options | None = None, warm_start: bool = True):
         self.linearize = linearize
         self.retract = retract
         self.nx = int(nx)
@@ -282,11 +286,13 @@ class Controller:
         self.radius = self.trust_region.radius
         self.method = method
         self.options = options or Options()
+        self.warm_start = bool(warm_start)
         self.last: StepInfo | None = None
         self._pending: tuple[np.ndarray, np.ndarray, bool] | None = None
 
     def reset(self) -> None:
-        """Forget the previous step (the next call does not adapt the radius)."""
+        """Forget the previous step (the next call neither adapts the radius nor
+        warm-starts)."""
         self.radius = self.trust_region.radius
         self.last = None
         self._pending = None
@@ -303,8 +309,9 @@ class Controller:
             if f_before.shape == f.shape:
                 ratio, _ = reduction_ratio(f_before, f_pred, f)
                 self.radius = adapt_radius(self.radius, ratio, hit, self.trust_region)
+        guess = self.last.hlsp.warm_start if self.warm_start and self.last is not None else None
         dx, f_pred, step, hit, res, t_solve = _solve_step(levels, self.nx, self.radius,
-                                                          self.method, self.options)
+                                                          self.method, self.options, guess)
         self._pending = (f, f_pred, hit)
         self.last = StepInfo(f=f, f_predicted=f_pred, radius=self.radius, step_norm=step,
                              hit_radius=hit, hlsp_iterations=res.iterations,
@@ -362,7 +369,7 @@ class SequentialResult:
 def solve_sequential(linearize: Linearize, retract: Retract, u0: np.ndarray, nx: int,
                      max_iter: int = 100, tol: float = 1e-8,
                      trust_region: TrustRegion | float = 0.1, method: str = "auto",
-                     options: Options | None = None) -> SequentialResult:
+                     options: Options | None = None, warm_start: bool = True) -> SequentialResult:
     """Iterate S-HLSP to a lexicographic stationary point (converge mode).
 
     Parameters
@@ -379,6 +386,8 @@ def solve_sequential(linearize: Linearize, retract: Retract, u0: np.ndarray, nx:
     trust_region : TrustRegion or float
     method, options
         Passed to :func:`solver.solve`.
+    warm_start : bool
+        Start every HLSP from the previous one's active sets.
 
     Returns
     -------
@@ -396,8 +405,12 @@ def solve_sequential(linearize: Linearize, retract: Retract, u0: np.ndarray, nx:
     f = level_objectives_at_zero(levels)
     history: list[StepInfo] = []
     status = "max_iter"
+    guess = None
     for it in range(max_iter):
-        dx, f_pred, step, hit, res, t_solve = _solve_step(levels, nx, radius, method, options)
+        dx, f_pred, step, hit, res, t_solve = _solve_step(levels, nx, radius, method, options,
+                                                          guess)
+        if warm_start:
+            guess = res.warm_start
         info = StepInfo(f=f, f_predicted=f_pred, radius=radius, step_norm=step, hit_radius=hit,
                         hlsp_iterations=res.iterations, hlsp_status=res.status,
                         eval_time=t_eval, solve_time=t_solve, hlsp=res)
