@@ -132,7 +132,7 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
     first_guess = True  # the plain least-squares step is still worth a try
     if guess is not None and options.polish and mi:
         pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, w, lam, options, fixed,
-                          rounds=10, guess=guess)
+                          rounds=min(mi + 3, 40), guess=guess)
         if pp is not None:
             return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
                                   iterations=0, kkt_norm=pp.kkt_norm, converged=True,

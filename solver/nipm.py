@@ -141,7 +141,7 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
         info["active_g"] = np.flatnonzero(viol)
         info["n_virtual"] = int(np.count_nonzero(act_h))
         if record is not None:  # rows on their bound (degenerate ones too) and violated rows
-            on_bound = (w_h < 1e-2 * lam_h) | (w_h == 0.0)
+            on_bound = w_h < 1e-2 * lam_h
             record.record(k, hard_keys[on_bound], own_keys[lam_g > w_g])
         if k >= last_with_rows:
             # no level below has rows: the active-set update would serve nobody

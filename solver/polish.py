@@ -179,10 +179,12 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
                 # point near the optimum the broken rows are the missing ones: all join.
                 rows = np.flatnonzero(held)
                 t = np.maximum(r_cur[rows], 0.0) / (r_cur[rows] - r[rows])
-                j = int(np.argmin(t))
-                z_cur = z_cur + t[j] * (z - z_cur)
-                r_cur = r_cur + t[j] * (r - r_cur)
-                sat[rows[j]] = True
+                t_min = float(np.min(t))
+                z_cur = z_cur + t_min * (z - z_cur)
+                r_cur = r_cur + t_min * (r - r_cur)
+                # ties join together: rows a higher level left exactly on their bound
+                # all block at t = 0 (one per round crawled through 30 such rows)
+                sat[rows[t <= t_min + 1e-12]] = True
                 sat |= hard & ~held  # rows broken already before the step
             else:
                 sat |= hard
