@@ -211,7 +211,7 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
             # ones exist (only without fixed rows, whose sign is free)
             sub = np.zeros(int(np.count_nonzero(on)))
             if nf or not _nonnegative_multipliers(A[S[on]], grad, sub):
-                sat[S[int(np.argmin(lam_S))]] = False  # release the worst row
+                sat[S[lam_S < 0]] = False  # release every row pushing the wrong way
                 continue
             lam_S = np.zeros(S.size)
             lam_S[on] = sub

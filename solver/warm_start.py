@@ -53,8 +53,8 @@ class WarmStart:
         while len(self.saturated) <= k:
             self.saturated.append(np.zeros(0, dtype=np.int64))
             self.violated.append(np.zeros(0, dtype=np.int64))
-        self.saturated[k] = saturated
-        self.violated[k] = violated
+        self.saturated[k] = np.sort(saturated)
+        self.violated[k] = np.sort(violated)
 
     def guess(self, k: int, own_keys: np.ndarray, hard_keys: np.ndarray):
         """Masks ``(saturated, violated)`` over the level's rows ``[own; hard]``, or None.
@@ -63,8 +63,16 @@ class WarmStart:
         """
         if k >= len(self.saturated):
             return None
-        sat = np.concatenate((np.zeros(own_keys.size, dtype=bool),
-                              np.isin(hard_keys, self.saturated[k])))
-        viol = np.concatenate((np.isin(own_keys, self.violated[k]),
-                               np.zeros(hard_keys.size, dtype=bool)))
+        sat = np.zeros(own_keys.size + hard_keys.size, dtype=bool)
+        viol = np.zeros_like(sat)
+        sat[own_keys.size:] = _member(hard_keys, self.saturated[k])
+        viol[:own_keys.size] = _member(own_keys, self.violated[k])
         return sat, viol
+
+
+def _member(keys: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``keys`` found in the sorted array ``ref`` (faster than np.isin at these sizes)."""
+    if ref.size == 0 or keys.size == 0:
+        return np.zeros(keys.size, dtype=bool)
+    pos = np.minimum(np.searchsorted(ref, keys), ref.size - 1)
+    return ref[pos] == keys
