@@ -67,11 +67,13 @@ class _GuessedRows:
     gives their multipliers: one factorisation serves the whole round.
     """
 
-    def __init__(self, C: np.ndarray, priority: np.ndarray, rank_tol: float):
+    def __init__(self, C: np.ndarray, priority: np.ndarray | None, rank_tol: float):
         norms = np.sqrt(np.einsum("ij,ij->i", C, C))
         ok = np.flatnonzero(norms > 0)
-        order = np.argsort(np.argsort(priority[ok]))        # 0 = lowest priority
-        d = (1.0 + order / max(ok.size, 1)) / norms[ok]     # weights in [1, 2) after normalising
+        d = 1.0 / norms[ok]
+        if priority is not None and ok.size > 1:
+            order = np.argsort(np.argsort(priority[ok]))    # 0 = lowest priority
+            d *= 1.0 + order / ok.size                      # weights in [1, 2) after normalising
         if ok.size == 0:  # only zero rows: nothing to enforce (Q = I)
             ok = np.zeros(1, dtype=int)
             d = np.zeros(1)
@@ -142,7 +144,8 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         sat, viol = guess[0] & ~elastic, guess[1] & elastic
     feas_tol = 1e-9 * (row_scale + np.abs(r0))
     nf = 0 if fixed is None else fixed.shape[0]
-    confidence = np.log10(np.maximum(lam, 1e-300) / np.maximum(w, 1e-300))
+    confidence = (None if guess is not None
+                  else np.log10(np.maximum(lam, 1e-300) / np.maximum(w, 1e-300)))
     z_cur, r_cur = z0, A @ z0 + r0  # the last point that keeps every hard row
     for _ in range(rounds):
         S = np.flatnonzero(sat)
@@ -153,11 +156,12 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         if nf or S.size:
             # more saturated rows than directions (many bounds): an independent subset
             # is enforced, the most clearly saturated first; the others are checked below
-            C, c, prio = A[S], -r_cur[S], confidence[S]
+            C, c = A[S], -r_cur[S]
+            prio = None if confidence is None else confidence[S]  # none from a warm guess
             if nf:  # explicit active rows first, and unmoved
                 C = np.vstack((fixed, C))
                 c = np.concatenate((fixed @ (z0 - z_cur), c))
-                prio = np.concatenate((np.full(nf, np.inf), prio))
+                prio = np.concatenate((np.full(nf, np.inf), np.zeros(S.size) if prio is None else prio))
             rows = _GuessedRows(C, prio, options.rank_tol)
             z = z_cur + rows.step(O, o, c, options.rank_tol)
         elif O.shape[0]:
