@@ -124,7 +124,8 @@ def guessed_active_set(gamma: np.ndarray, w: np.ndarray, lam: np.ndarray):
 
 
 def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
-                 fixed=None, rounds: int = 3, guess=None) -> PolishedPoint | None:
+                 fixed=None, rounds: int = 3, guess=None,
+                 ratio_steps: bool | None = None) -> PolishedPoint | None:
     """Try to turn an interior point into the exact optimum of the level.
 
     Parameters are those of :func:`solver.ipm.solve_level` plus the current
@@ -137,6 +138,8 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     broken rows one at a time, by a ratio test from the last point that kept them
     all. Returns None when no candidate passed the KKT check.
     """
+    if ratio_steps is None:
+        ratio_steps = guess is not None
     elastic = gamma > 0.0
     if guess is None:
         sat, viol = guessed_active_set(gamma, w, lam)
@@ -175,7 +178,7 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
             viol |= broken & elastic
             hard = broken & ~elastic
             held = hard & (r_cur >= -feas_tol)
-            if guess is not None and np.any(held):
+            if ratio_steps and np.any(held):
                 # warm start: a primal active-set step, towards the candidate until
                 # the first hard row that held reaches its bound, adding only that
                 # row (adding every broken row overshoots: on hierarchy A, a warm
