@@ -55,12 +55,12 @@ class InactiveSet:
 
     def _index_bounds(self) -> None:
         self._slot[:] = -1
-        rows = np.flatnonzero(self.src == SRC_BOUND)
+        rows = (self.src == SRC_BOUND).nonzero()[0]
         self._slot[self.idx[rows], self._side_index(self.side[rows])] = rows
 
     def remove(self, mask: np.ndarray) -> None:
         """Drop the rows where ``mask`` is true."""
-        keep = np.flatnonzero(~mask)
+        keep = (~mask).nonzero()[0]
         np.take(self._A[: self.m], keep, axis=0, out=self._spare[: keep.size])
         self._A, self._spare = self._spare, self._A
         self.m = keep.size
@@ -79,17 +79,17 @@ class InactiveSet:
         if g.size == 0:
             return
         new = norms > 0.0
-        bnd = np.flatnonzero(src == SRC_BOUND)
+        bnd = (src == SRC_BOUND).nonzero()[0]
         if bnd.size:
             slot = self._slot[idx[bnd], self._side_index(side[bnd])]
             have = slot >= 0
-            if np.any(have):
+            if have.any():
                 rows, k = slot[have], bnd[have]
                 new[k] = False
                 tighter = g[k] > self.b[rows]  # the tighter bound wins
                 self.b[rows[tighter]] = g[k[tighter]]
                 self.level[rows[tighter]] = level
-        sel = np.flatnonzero(new)
+        sel = new.nonzero()[0]
         if sel.size == 0:
             return
         start = self.m

@@ -137,7 +137,7 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
             return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
                                   iterations=0, kkt_norm=pp.kkt_norm, converged=True,
                                   polished=True)
-        first_guess = bool(np.any(guess[0]) or np.any(guess[1]))  # else it was that step
+        first_guess = bool(guess[0].any() or guess[1].any())  # else it was that step
     linear.begin(E, A)
 
     def kkt_test():
@@ -245,7 +245,7 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         lo = np.minimum(r0[ne:], 0.0)
         dr = r[ne:] - r0[ne:]
         bad = r[ne:] < lo
-        if np.any(bad):
+        if bad.any():
             frac = float(np.min((r0[ne:][bad] - lo[bad]) / -dr[bad]))
             z *= frac
             r = A @ z + r0

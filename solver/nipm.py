@@ -107,7 +107,7 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
             space.project(inactive.A, 1.0, out=A[mi:])
             # rows the active set already fixes cannot move: they stay satisfied
             frozen = ~np.any(A[mi:], axis=1)
-            if np.any(frozen):
+            if frozen.any():
                 kept = A[mi:][~frozen]
                 inactive.remove(frozen)
                 mh = inactive.m
@@ -138,7 +138,7 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
         act_h = (w_h < xi) & (lam_h > xi)
         viol = (w_g < xi * row_scale[:mi]) & (lam_g > xi * row_scale[:mi])
         info["active_e"] = np.arange(sl.me)
-        info["active_g"] = np.flatnonzero(viol)
+        info["active_g"] = viol.nonzero()[0]
         info["n_virtual"] = int(np.count_nonzero(act_h))
         if record is not None:  # rows on their bound (degenerate ones too) and violated rows
             on_bound = w_h < 1e-2 * lam_h
@@ -148,7 +148,7 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
             info["time"] = time.perf_counter() - t0
             infos.append(info)
             continue
-        if np.any(act_h):
+        if act_h.any():
             # a stored row is side * a / scale: its multiplier acts on a with side / scale
             owner = np.column_stack((inactive.level[act_h], inactive.src[act_h], inactive.idx[act_h],
                                      inactive.side[act_h] / inactive.scale[act_h]))
@@ -180,7 +180,7 @@ def level_multipliers(k, y, inactive, lam_h, space, sizes) -> LevelMultipliers:
                            bounds=[np.zeros(s[2]) for s in sizes[:k]])
     blocks = {SRC_EQ: out.eq, SRC_IN: out.inequality, SRC_BOUND: out.bounds}
     # inactive rows: stored row side * a / scale with multiplier lam
-    for i in np.flatnonzero(lam_h):
+    for i in lam_h.nonzero()[0]:
         blocks[int(inactive.src[i])][int(inactive.level[i])][int(inactive.idx[i])] += (
             inactive.side[i] * lam_h[i] / inactive.scale[i])
     for (level, src, idx, sign), val in space.active_multipliers(y):

@@ -69,7 +69,7 @@ class _GuessedRows:
 
     def __init__(self, C: np.ndarray, priority: np.ndarray | None, rank_tol: float):
         norms = np.sqrt(np.einsum("ij,ij->i", C, C))
-        ok = np.flatnonzero(norms > 0)
+        ok = (norms > 0).nonzero()[0]
         d = 1.0 / norms[ok]
         if priority is not None and ok.size > 1:
             order = np.argsort(np.argsort(priority[ok]))    # 0 = lowest priority
@@ -151,8 +151,8 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
                   else np.log10(np.maximum(lam, 1e-300) / np.maximum(w, 1e-300)))
     z_cur, r_cur = z0, A @ z0 + r0  # the last point that keeps every hard row
     for _ in range(rounds):
-        S = np.flatnonzero(sat)
-        V = np.flatnonzero(viol)
+        S = sat.nonzero()[0]
+        V = viol.nonzero()[0]
         O = np.vstack((E, A[V])) if V.size else E
         o = O @ z_cur + (np.concatenate((r_eq0, r0[V])) if V.size else r_eq0)
         rows = None
@@ -174,17 +174,17 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         r = A @ z + r0
         # KKT check of the level's convex problem; on failure, one active-set step
         broken = ~sat & ~viol & (r < -feas_tol)
-        if np.any(broken):  # rows outside the guess must hold: they join it
+        if broken.any():  # rows outside the guess must hold: they join it
             viol |= broken & elastic
             hard = broken & ~elastic
             held = hard & (r_cur >= -feas_tol)
-            if ratio_steps and np.any(held):
+            if ratio_steps and held.any():
                 # warm start: a primal active-set step, towards the candidate until
                 # the first hard row that held reaches its bound, adding only that
                 # row (adding every broken row overshoots: on hierarchy A, a warm
                 # start whose one released row made 23 rows break). From an interior
                 # point near the optimum the broken rows are the missing ones: all join.
-                rows = np.flatnonzero(held)
+                rows = held.nonzero()[0]
                 t = np.maximum(r_cur[rows], 0.0) / (r_cur[rows] - r[rows])
                 t_min = float(np.min(t))
                 z_cur = z_cur + t_min * (z - z_cur)
@@ -198,12 +198,12 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
             continue
         z_cur, r_cur = z, r
         released = viol & (r > feas_tol)
-        if np.any(released):  # "violated" rows the candidate satisfies leave the guess
+        if released.any():  # "violated" rows the candidate satisfies leave the guess
             viol &= ~released
             continue
-        if nf and np.any(np.abs(fixed @ (z - z0)) > 1e-9 * (1.0 + np.abs(fixed @ z0))):
+        if nf and (np.abs(fixed @ (z - z0)) > 1e-9 * (1.0 + np.abs(fixed @ z0))).any():
             return None  # saturated rows inconsistent with the explicit active rows
-        if S.size and np.any(r[S] < -feas_tol[S]):
+        if S.size and (r[S] < -feas_tol[S]).any():
             return None  # dependent saturated rows the others push past their bound
         r_eq = E @ z + r_eq0
         grad = E.T @ r_eq + A[V].T @ r[V]
@@ -213,7 +213,7 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
             mult[rows.rows] = rows.multipliers(grad)
         lam_F, lam_S = mult[:nf], mult[nf:]
         on = np.abs(r[S]) <= feas_tol[S]  # complementarity: only these may carry one
-        if np.any(lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S), initial=0.0))):
+        if (lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S), initial=0.0))).any():
             # dependent rows: the basic multipliers may be negative where non-negative
             # ones exist (only without fixed rows, whose sign is free)
             sub = np.zeros(int(np.count_nonzero(on)))
