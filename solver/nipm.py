@@ -192,6 +192,15 @@ def _dist(v: np.ndarray, lo: np.ndarray, up: np.ndarray) -> np.ndarray:
     return np.where(v > up, v - up, np.where(v < lo, v - lo, 0.0))
 
 
+def _indices(*parts: np.ndarray) -> np.ndarray:
+    """Sorted distinct row indices from index arrays (most of them empty)."""
+    parts = [p for p in parts if p.size]
+    if not parts:
+        return np.zeros(0, dtype=int)
+    idx = parts[0] if len(parts) == 1 else np.concatenate(parts)
+    return idx if idx.size == 1 else np.unique(idx)
+
+
 def _make_result(levels, std, x, infos, mults, options, elapsed) -> Result:
     out = []
     for k, (lvl, sl, info) in enumerate(zip(levels, std, infos)):
@@ -215,11 +224,11 @@ def _make_result(levels, std, x, infos, mults, options, elapsed) -> Result:
         lr.time = info["time"]
         lr.n_virtual = info["n_virtual"]
         ae, ag = info["active_e"], info["active_g"]
-        lr.active_eq = np.unique(sl.e_idx[ae][sl.e_src[ae] == SRC_EQ])
-        lr.active_in = np.unique(np.concatenate((sl.e_idx[ae][sl.e_src[ae] == SRC_IN],
-                                                 sl.g_idx[ag][sl.g_src[ag] == SRC_IN])))
-        lr.active_bounds = np.unique(np.concatenate((sl.e_idx[ae][sl.e_src[ae] == SRC_BOUND],
-                                                     sl.g_idx[ag][sl.g_src[ag] == SRC_BOUND])))
+        e_src, e_idx = sl.e_src[ae], sl.e_idx[ae]
+        g_src, g_idx = sl.g_src[ag], sl.g_idx[ag]
+        lr.active_eq = _indices(e_idx[e_src == SRC_EQ])
+        lr.active_in = _indices(e_idx[e_src == SRC_IN], g_idx[g_src == SRC_IN])
+        lr.active_bounds = _indices(e_idx[e_src == SRC_BOUND], g_idx[g_src == SRC_BOUND])
         out.append(lr)
     capped = [k + 1 for k, lr in enumerate(out) if lr.status == "max_iter"]
     iterations = sum(lr.iterations for lr in out)
