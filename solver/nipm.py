@@ -140,7 +140,7 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
         info["active_e"] = np.arange(sl.me)
         info["active_g"] = viol.nonzero()[0]
         info["n_virtual"] = int(np.count_nonzero(act_h))
-        if record is not None:  # rows on their bound (degenerate ones too) and violated rows
+        if record is not None:  # rows on their bound with a multiplier, and violated rows
             on_bound = w_h < 1e-2 * lam_h
             record.record(k, hard_keys[on_bound], own_keys[lam_g > w_g])
         if k >= last_with_rows:
@@ -148,19 +148,25 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
             info["time"] = time.perf_counter() - t0
             infos.append(info)
             continue
-        if act_h.any():
-            # a stored row is side * a / scale: its multiplier acts on a with side / scale
-            owner = np.column_stack((inactive.level[act_h], inactive.src[act_h], inactive.idx[act_h],
-                                     inactive.side[act_h] / inactive.scale[act_h]))
-            space.add_active(inactive.A[act_h], np.ones(int(act_h.sum())), owner)
-            inactive.remove(act_h)
         # 2. the level's own active set: equalities and violated inequalities (24)
         rows = np.vstack((sl.E, sl.G[viol]))
+        norms = np.concatenate((sl.e_norm, sl.g_norm[viol]))
         owner = np.column_stack((np.full(rows.shape[0], k),
                                  np.concatenate((sl.e_src, sl.g_src[viol])),
                                  np.concatenate((sl.e_idx, sl.g_idx[viol])),
                                  np.concatenate((np.ones(sl.me), sl.g_side[viol]))))
-        space.add_active(rows, np.concatenate((sl.e_norm, sl.g_norm[viol])), owner)
+        if act_h.any():
+            # 1. before them, the virtual level; a stored row is side * a / scale: its
+            # multiplier acts on a with side / scale. One nullspace update takes both
+            # (the nullspace of the union; one factorisation instead of two)
+            virtual = np.column_stack((inactive.level[act_h], inactive.src[act_h],
+                                       inactive.idx[act_h],
+                                       inactive.side[act_h] / inactive.scale[act_h]))
+            rows = np.vstack((inactive.A[act_h], rows))
+            norms = np.concatenate((np.ones(virtual.shape[0]), norms))
+            owner = np.vstack((virtual, owner))
+            inactive.remove(act_h)
+        space.add_active(rows, norms, owner)
         # 3. satisfied inequalities join the inactive set (bounds merge)
         sat = ~viol
         inactive.add(k, sl.G[sat], sl.g[sat], sl.g_src[sat], sl.g_idx[sat], sl.g_side[sat],

@@ -67,17 +67,21 @@ class _GuessedRows:
     gives their multipliers: one factorisation serves the whole round.
     """
 
-    def __init__(self, C: np.ndarray, priority: np.ndarray | None, rank_tol: float):
-        norms = np.sqrt(np.einsum("ij,ij->i", C, C))
+    def __init__(self, C: np.ndarray, norms: np.ndarray, priority: np.ndarray | None,
+                 rank_tol: float):
         ok = (norms > 0).nonzero()[0]
-        d = 1.0 / norms[ok]
+        if ok.size == C.shape[0]:
+            d = 1.0 / norms
+        elif ok.size:
+            C, norms = C[ok], norms[ok]
+            d = 1.0 / norms
+        else:  # only zero rows: nothing to enforce (Q = I)
+            ok = np.zeros(1, dtype=int)
+            C, d = C[:1], np.zeros(1)
         if priority is not None and ok.size > 1:
             order = np.argsort(np.argsort(priority[ok]))    # 0 = lowest priority
             d *= 1.0 + order / ok.size                      # weights in [1, 2) after normalising
-        if ok.size == 0:  # only zero rows: nothing to enforce (Q = I)
-            ok = np.zeros(1, dtype=int)
-            d = np.zeros(1)
-        self.qr, jpvt, self.tau, _, info = lapack.dgeqp3((C[ok] * d[:, None]).T)
+        self.qr, jpvt, self.tau, _, info = lapack.dgeqp3((C * d[:, None]).T)
         if info != 0:  # pragma: no cover - LAPACK argument error
             raise RuntimeError(f"dgeqp3 failed with info={info}")
         k = self.tau.size
@@ -150,6 +154,7 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     confidence = (None if guess is not None
                   else np.log10(np.maximum(lam, 1e-300) / np.maximum(w, 1e-300)))
     z_cur, r_cur = z0, A @ z0 + r0  # the last point that keeps every hard row
+    a_norm = np.sqrt(np.einsum("ij,ij->i", A, A))
     for _ in range(rounds):
         S = sat.nonzero()[0]
         V = viol.nonzero()[0]
@@ -159,13 +164,14 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         if nf or S.size:
             # more saturated rows than directions (many bounds): an independent subset
             # is enforced, the most clearly saturated first; the others are checked below
-            C, c = A[S], -r_cur[S]
+            C, c, norms = A[S], -r_cur[S], a_norm[S]
             prio = None if confidence is None else confidence[S]  # none from a warm guess
             if nf:  # explicit active rows first, and unmoved
                 C = np.vstack((fixed, C))
                 c = np.concatenate((fixed @ (z0 - z_cur), c))
+                norms = np.concatenate((np.sqrt(np.einsum("ij,ij->i", fixed, fixed)), norms))
                 prio = np.concatenate((np.full(nf, np.inf), np.zeros(S.size) if prio is None else prio))
-            rows = _GuessedRows(C, prio, options.rank_tol)
+            rows = _GuessedRows(C, norms, prio, options.rank_tol)
             z = z_cur + rows.step(O, o, c, options.rank_tol)
         elif O.shape[0]:
             z = z_cur + lstsq_min_norm(O, -o, options.rank_tol)
