@@ -20,6 +20,10 @@ __all__ = ["solve"]
 
 log = logging.getLogger(__name__)
 
+#: relative violation below which a row counts as holding (rounding, e.g. a joint
+#: exactly at its limit gives bounds of 1e-22)
+HOLD_TOL = 1e-12
+
 
 def solve(levels: list[Level], method: str = "auto", options: Options | None = None,
           n: int | None = None, warm_start: WarmStart | None = None) -> Result:
@@ -97,6 +101,19 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
             infos.append(info)
             if want_mult:
                 mults.append(None)
+            continue
+        if sl.me == 0 and not want_mult and (
+                sl.G @ x - sl.g >= -HOLD_TOL * (sl.g_norm + np.abs(sl.g))).all():
+            # every row already holds (a trust region, limits not reached; rounding
+            # aside): x is optimal, nothing becomes active and the rows join the
+            # inactive set as they are
+            info.update(method=space.linear_solver(inactive.m, 0, sl.mi).name, status="converged")
+            if record is not None:
+                record.record(k, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+            if k < last_with_rows:
+                inactive.add(k, sl.G, sl.g, sl.g_src, sl.g_idx, sl.g_side, sl.g_norm)
+            info["time"] = time.perf_counter() - t0
+            infos.append(info)
             continue
         # project this level and the inactive set on the remaining variables,
         # straight into the work array: [level rows; inactive rows]
