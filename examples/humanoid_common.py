@@ -249,7 +249,10 @@ class TickLog:
             "max_solve_ms": float(np.max(ms(self.solve))),
             "median_iterations": float(np.median(it)),
             "max_iterations": int(it.max()),
-            "median_ms_per_iteration": float(np.median(ms(self.solve) / np.maximum(it, 1))),
+            # over the ticks that iterated (warm-started ticks often need no iteration)
+            "median_ms_per_iteration": (float(np.median(ms(self.solve)[it > 0] / it[it > 0]))
+                                        if np.any(it > 0) else float("nan")),
+            "ticks_without_iterations": int(np.sum(it == 0)),
             "max_kkt_norm": float(np.max(self.kkt_max)),
             "ticks_at_iteration_cap": int(sum(s != "solved" for s in self.status)),
             "median_level_ms": [float(x) for x in np.median(lt, axis=0)],

@@ -138,10 +138,13 @@ class WholeBodyController:
         Compile the stacked CasADi function to C (cached).
     method, options
         NIPM method and options.
+    warm_start : bool
+        Start every HLSP from the previous tick's active sets.
     """
 
     def __init__(self, hum: Humanoid, cfg: DynamicsConfig, codegen: bool | str = True,
-                 method: str = "auto", options: Options | None = None) -> None:
+                 method: str = "auto", options: Options | None = None,
+                 warm_start: bool = True) -> None:
         self.hum, self.cfg = hum, cfg
         self.corners = contact_corners(hum, hum.q0)
         self.nc = len(self.corners)
@@ -156,7 +159,7 @@ class WholeBodyController:
         r = cfg.trust_radius
         self.ctrl = Controller(self._linearize, self.prob.integrate, self.prob.nx,
                                TrustRegion(radius=r, min_radius=r, max_radius=r),
-                               method=method, options=options)
+                               method=method, options=options, warm_start=warm_start)
         self._frame_ids = {f: model.getFrameId(f) for f in hum.contact_frames}
         self._torso = model.getFrameId(hum.torso)
         self._rhand = model.getFrameId(hum.right_hand)
@@ -354,6 +357,8 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="auto", choices=["auto", "nf", "ls"])
     ap.add_argument("--no-polish", action="store_true",
                     help="the paper's IPM without the active-set refinement")
+    ap.add_argument("--cold", action="store_true",
+                    help="no warm start: every HLSP starts from scratch (the paper's setting)")
     ap.add_argument("--robot", default="talos", choices=["talos", "sample"])
     ap.add_argument("--no-codegen", action="store_true")
     ap.add_argument("--json", default="out/humanoid_dynamics.json")
@@ -368,7 +373,8 @@ def main(argv=None) -> int:
                          hand_damping=args.hand_damping)
     t0 = time.perf_counter()
     wb = WholeBodyController(hum, cfg, codegen=False if args.no_codegen else True,
-                             method=args.method, options=Options(polish=not args.no_polish))
+                             method=args.method, options=Options(polish=not args.no_polish),
+                             warm_start=not args.cold)
     prob, cg = wb.prob, wb.prob.codegen
     print(f"hierarchy B: {prob}; built in {time.perf_counter() - t0:.2f} s "
           + (f"(C code {'from the cache' if cg.cache_hit else f'compiled in {cg.compile_time:.1f} s'})"
@@ -389,8 +395,10 @@ def main(argv=None) -> int:
           f"(pinocchio + linearise) median {s['median_eval_ms']:.3f} ms; NIPM solve median "
           f"{s['median_solve_ms']:.3f} ms (max {s['max_solve_ms']:.2f} ms)")
     print(f"  NIPM iterations per tick: median {s['median_iterations']:.0f}, max "
-          f"{s['max_iterations']}; {s['median_ms_per_iteration']:.3f} ms per iteration; max KKT "
-          f"norm {s['max_kkt_norm']:.1e}; ticks at the iteration cap: {s['ticks_at_iteration_cap']}")
+          f"{s['max_iterations']}; {s['ticks_without_iterations']} ticks solved without a Newton "
+          f"iteration; {s['median_ms_per_iteration']:.3f} ms per iteration where it iterated; max "
+          f"KKT norm {s['max_kkt_norm']:.1e}; ticks at the iteration cap: "
+          f"{s['ticks_at_iteration_cap']}")
     lvl_f = np.sqrt(np.asarray(log.level_f))
     print("per level (residual: largest over all ticks of the solved HLSP):")
     print_levels(names, s, list(lvl_f.max(axis=0)), "max residual")
@@ -410,10 +418,11 @@ def main(argv=None) -> int:
         "robot": hum.name, "robot_note": hum.note, "nv": wb.nv, "n_variables": n_vars,
         "levels": list(prob.level_names), "steps": args.steps, "dt": cfg.dt,
         "backend": prob.backend, "trust_radius": cfg.trust_radius,
+        "polish": not args.no_polish, "warm_start": not args.cold,
         **{k: s[k] for k in ("median_step_ms", "max_step_ms", "p95_step_ms", "median_eval_ms",
                              "max_eval_ms", "median_solve_ms", "max_solve_ms",
                              "median_iterations", "max_iterations", "median_ms_per_iteration",
-                             "max_kkt_norm", "ticks_at_iteration_cap")},
+                             "max_kkt_norm", "ticks_at_iteration_cap", "ticks_without_iterations")},
         "median_pinocchio_ms": 1e3 * float(np.median(run["t_pin"])),
         "budget_ms": BUDGET_MS, "budget_met": s["median_step_ms"] <= BUDGET_MS,
         "median_level_ms": dict(zip(names, s["median_level_ms"])),

@@ -81,6 +81,8 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="auto", choices=["auto", "nf", "ls"])
     ap.add_argument("--no-polish", action="store_true",
                     help="the paper's IPM without the active-set refinement")
+    ap.add_argument("--cold", action="store_true",
+                    help="no warm start: every HLSP starts from scratch (the paper's setting)")
     ap.add_argument("--robot", default="talos", choices=["talos", "sample"])
     ap.add_argument("--no-codegen", action="store_true", help="CasADi SX virtual machine, no C")
     ap.add_argument("--json", default="out/humanoid_stretch.json")
@@ -99,7 +101,7 @@ def main(argv=None) -> int:
     options = Options(polish=not args.no_polish)
     ctrl = prob.controller(trust_region=TrustRegion(radius=args.trust_radius,
                                                     max_radius=args.trust_radius),
-                           method=args.method, options=options)
+                           method=args.method, options=options, warm_start=not args.cold)
     names = ["trust region"] + list(prob.level_names)
 
     u = hum.q0.copy()
@@ -136,14 +138,16 @@ def main(argv=None) -> int:
 
     s = log.summary()
     print(f"\n{args.steps} ticks, trust radius <= {args.trust_radius} ({radius[-1]:.3g} at the end); "
-          f"one S-HLSP step per tick, NIPM method {args.method!r}, polish {not args.no_polish}")
+          f"one S-HLSP step per tick, NIPM method {args.method!r}, refinement "
+          f"{'off' if args.no_polish else 'on'}, {'cold start' if args.cold else 'warm start'}")
     print(f"step (evaluation + solve): median {s['median_step_ms']:.3f} ms, max "
           f"{s['max_step_ms']:.3f} ms, 95th percentile {s['p95_step_ms']:.3f} ms "
           f"(budget {BUDGET_MS:g} ms: {'met' if s['median_step_ms'] <= BUDGET_MS else 'NOT met'})")
     print(f"  evaluation median {s['median_eval_ms']:.3f} ms; NIPM solve median "
           f"{s['median_solve_ms']:.3f} ms (max {s['max_solve_ms']:.2f} ms)")
     print(f"  NIPM iterations per tick: median {s['median_iterations']:.0f}, max "
-          f"{s['max_iterations']}; {s['median_ms_per_iteration']:.3f} ms per iteration; "
+          f"{s['max_iterations']}; {s['ticks_without_iterations']} ticks solved without a Newton "
+          f"iteration; {s['median_ms_per_iteration']:.3f} ms per iteration where it iterated; "
           f"max KKT norm {s['max_kkt_norm']:.1e}; ticks at the iteration cap: "
           f"{s['ticks_at_iteration_cap']}")
     print("per level (solve time includes the active-set update after the level):")
@@ -162,7 +166,7 @@ def main(argv=None) -> int:
         **{k: s[k] for k in ("median_step_ms", "max_step_ms", "p95_step_ms", "median_eval_ms",
                              "max_eval_ms", "median_solve_ms", "max_solve_ms",
                              "median_iterations", "max_iterations", "median_ms_per_iteration",
-                             "max_kkt_norm", "ticks_at_iteration_cap")},
+                             "max_kkt_norm", "ticks_at_iteration_cap", "ticks_without_iterations")},
         "budget_ms": BUDGET_MS, "budget_met": s["median_step_ms"] <= BUDGET_MS,
         "median_level_ms": dict(zip(names, s["median_level_ms"])),
         "median_level_iterations": dict(zip(names, s["median_level_iterations"])),
@@ -174,7 +178,7 @@ def main(argv=None) -> int:
         "right_hand_distance_final_m": float(hand_dist[-1]),
         "right_hand_distance_converged_m": float(conv_dist),
         "trust_radius_initial": args.trust_radius, "trust_radius_final": float(radius[-1]),
-        "method": args.method, "polish": not args.no_polish,
+        "method": args.method, "polish": not args.no_polish, "warm_start": not args.cold,
         "per_tick": {"step_ms": 1e3 * np.asarray(log.step), "iterations": log.iterations,
                      "eval_ms": 1e3 * np.asarray(log.eval), "solve_ms": 1e3 * np.asarray(log.solve)},
     }
