@@ -16,14 +16,22 @@ At tick ``--push-tick`` (400) a force of ``--push-force`` N (400, as in the capt
 paper's Fig. 8) pushes the torso forward (from behind) for ``--push-ticks`` ticks: it
 enters the equations of motion as ``tau_ext = J_torso^T F``.
 
-At every tick the HLSP that NIPM-HLSP solved (trust region included) is also given to an
-active-set peer when it is installed: DAQP's hierarchical mode (``examples/peers.py``), on
-a row-normalised copy, cold-started as NIPM is; it only watches (the robot follows NIPM).
+The robot follows NIPM-HLSP as a user runs it: active-set refinement on, every tick
+warm-started from the previous tick's active sets (``--cold``, ``--no-polish`` change that).
+At every tick the HLSP it solved (trust region included) is also solved, only watching,
+
+* by NIPM-HLSP in the paper's configuration: no refinement, cold start
+  (``Options(polish=False)``), whose Newton iterations the paper shows barely change
+  during the push (skip with ``--no-paper``);
+* by an active-set peer when it is installed: DAQP's hierarchical mode
+  (``examples/peers.py``), on a row-normalised copy, cold-started (skip with ``--no-peer``).
+
 Prints per-tick statistics (max over median of iterations and time, the push window, the
 contact residuals), writes JSON and a PNG like the paper's Fig. 8.
 
     python examples/push_recovery.py [--steps 600] [--push-tick 400] [--push-force 400]
-        [--push-ticks 10] [--no-peer] [--json out/push_recovery.json] [--out out] [--no-plot]
+        [--push-ticks 10] [--no-peer] [--no-paper] [--cold] [--json out/push_recovery.json]
+        [--out out] [--no-plot]
 """
 
 from __future__ import annotations
@@ -68,6 +76,10 @@ def main(argv=None) -> int:
     ap.add_argument("--dt", type=float, default=0.01)
     ap.add_argument("--trust-radius", type=float, default=0.5)
     ap.add_argument("--no-peer", action="store_true", help="skip DAQP's hierarchical mode")
+    ap.add_argument("--no-paper", action="store_true",
+                    help="skip re-solving every HLSP with the paper's configuration")
+    ap.add_argument("--cold", action="store_true",
+                    help="the robot's NIPM starts every HLSP from scratch (no warm start)")
     ap.add_argument("--no-polish", action="store_true",
                     help="the paper's IPM without the active-set refinement")
     ap.add_argument("--tol", type=float, default=1e-10,
@@ -85,9 +97,12 @@ def main(argv=None) -> int:
     cfg = DynamicsConfig(dt=args.dt, trust_radius=args.trust_radius, com="track",
                          right_hand=False)
     t0 = time.perf_counter()
+    tols = dict(tol=args.tol, tol_complementarity=1e-3 * args.tol)
     wb = WholeBodyController(hum, cfg, codegen=False if args.no_codegen else True,
-                             options=Options(polish=not args.no_polish, tol=args.tol,
-                                             tol_complementarity=1e-3 * args.tol))
+                             options=Options(polish=not args.no_polish, **tols),
+                             warm_start=not args.cold)
+    # the paper's configuration (no refinement, cold start) on the same HLSPs, watching
+    paper = None if args.no_paper else Options(polish=False, **tols)
     prob, cg = wb.prob, wb.prob.codegen
     print(f"hierarchy B without the right hand, CoM tracked: {prob}; built in "
           f"{time.perf_counter() - t0:.2f} s "
@@ -114,6 +129,10 @@ def main(argv=None) -> int:
     peer_solve = np.full(steps, np.nan)
     peer_f2 = np.full(steps, np.nan)
     peer_fail = 0
+    paper_it = np.full(steps, np.nan)
+    paper_wall = np.full(steps, np.nan)
+    paper_f2 = np.full(steps, np.nan)
+    paper_capped = 0
     kept = {}   # HLSPs to re-time after the run: the push window and every 20th tick
     window = range(args.push_tick, min(steps, args.push_tick + args.push_ticks + 20))
     finite = True
@@ -128,14 +147,23 @@ def main(argv=None) -> int:
             if pushing:
                 params["tau_ext"] = wb.push_torque(push)
             t_pin = time.perf_counter() - t_start
+            prev = wb.ctrl.last
+            guess = prev.hlsp.warm_start if prev is not None and wb.ctrl.warm_start else None
             u_next = wb.step(u, params)
             t_step = time.perf_counter() - t_start
             last = wb.ctrl.last
             hlsp = wb.solved_hlsp()
             log.add(t_step, t_pin + last.eval_time, last.solve_time, last.hlsp, hlsp)
             if k in window or k % 20 == 10:
-                kept[k] = hlsp
+                kept[k] = (hlsp, guess)
             force[k] = args.push_force if pushing else 0.0
+            if paper is not None:
+                t1 = time.perf_counter()
+                res_p = solve(hlsp, options=paper, n=n)
+                paper_wall[k] = time.perf_counter() - t1
+                paper_it[k] = res_p.iterations
+                paper_f2[k] = res_p.levels[2].f
+                paper_capped += not res_p.success
             if with_peer:
                 lvn = peers.row_normalised(hlsp, n)
                 t1 = time.perf_counter()
@@ -165,7 +193,8 @@ def main(argv=None) -> int:
     it = np.asarray(log.iterations, float)
     solve_t = np.asarray(log.solve)
     window = slice(window.start, window.stop)
-    nipm_it_ratio = float(it.max() / np.median(it))
+    # a warm-started tick often takes no Newton iteration: the median counts as at least 1
+    nipm_it_ratio = float(it.max() / max(np.median(it), 1.0))
     nipm_t_ratio = float(solve_t.max() / np.median(solve_t))
     lvl_f = np.sqrt(np.asarray(log.level_f))
     print(f"\n{steps} ticks of {dt * 1e3:g} ms, {n} unknowns; CoM lowered by {args.drop} m over "
@@ -175,9 +204,11 @@ def main(argv=None) -> int:
           f"{s['max_step_ms']:.3f} ms (budget {BUDGET_MS:g} ms: "
           f"{'met' if s['median_step_ms'] <= BUDGET_MS else 'NOT met'}); evaluation median "
           f"{s['median_eval_ms']:.3f} ms, NIPM solve median {s['median_solve_ms']:.3f} ms")
-    print(f"NIPM iterations per tick: median {np.median(it):.0f}, max {it.max():.0f} "
-          f"(max/median {nipm_it_ratio:.2f}); during and after the push (ticks {window.start}-"
-          f"{window.stop - 1}): max {it[window].max():.0f}; solve time max/median {nipm_t_ratio:.2f}")
+    print(f"NIPM (the robot's: refinement {'off' if args.no_polish else 'on'}, "
+          f"{'cold' if args.cold else 'warm'} start): Newton iterations per tick median "
+          f"{np.median(it):.0f}, max {it.max():.0f} (max/median {nipm_it_ratio:.2f}); during and "
+          f"after the push (ticks {window.start}-{window.stop - 1}): max {it[window].max():.0f}; "
+          f"solve time max/median {nipm_t_ratio:.2f}")
     print(f"re-timed offline, best of {RETIME_REPEAT} (the single-shot times above include "
           f"the machine's noise): NIPM solve median {retimed['nipm_median_ms']:.2f} ms over "
           f"{retimed['n_ordinary']} ordinary ticks, max {retimed['nipm_push_max_ms']:.2f} ms in "
@@ -216,6 +247,31 @@ def main(argv=None) -> int:
         "per_tick": {"nipm_iterations": log.iterations, "nipm_solve_ms": 1e3 * solve_t,
                      "step_ms": 1e3 * np.asarray(log.step)},
     }
+    paper_it_ratio = None
+    if paper is not None:
+        pit, pt = paper_it[np.isfinite(paper_it)], paper_wall[np.isfinite(paper_wall)]
+        paper_it_ratio = float(pit.max() / max(np.median(pit), 1.0))
+        paper_t_ratio = float(pt.max() / np.median(pt))
+        print(f"NIPM in the paper's configuration (no refinement, cold start; same HLSPs, "
+              f"watching): Newton iterations per tick median {np.median(pit):.0f}, max "
+              f"{pit.max():.0f} (max/median {paper_it_ratio:.2f}; push window max "
+              f"{np.nanmax(paper_it[window]):.0f}); solve time median {1e3 * np.median(pt):.3f} ms, "
+              f"max {1e3 * pt.max():.3f} ms (max/median {paper_t_ratio:.2f}); ticks with a level "
+              f"at the iteration cap {paper_capped}; its level-2 residual max "
+              f"{np.sqrt(np.nanmax(paper_f2)):.2e}")
+        data.update({
+            "paper_nipm": "NIPM-HLSP with Options(polish=False), cold start, on the same HLSPs",
+            "paper_nipm_max_over_median_iterations": paper_it_ratio,
+            "paper_nipm_max_over_median_time": paper_t_ratio,
+            "paper_nipm_median_iterations": float(np.median(pit)),
+            "paper_nipm_max_iterations": int(pit.max()),
+            "paper_nipm_max_iterations_push_window": int(np.nanmax(paper_it[window])),
+            "paper_nipm_median_ms": 1e3 * float(np.median(pt)),
+            "paper_nipm_max_ms": 1e3 * float(pt.max()),
+            "paper_nipm_ticks_at_cap": paper_capped,
+            "paper_nipm_max_level2_residual": float(np.sqrt(np.nanmax(paper_f2))),
+        })
+        data["per_tick"].update({"paper_nipm_iterations": paper_it, "paper_nipm_ms": 1e3 * paper_wall})
     if with_peer:
         pit = peer_it[np.isfinite(peer_it)]
         pt = peer_wall[np.isfinite(peer_wall)]
@@ -249,14 +305,19 @@ def main(argv=None) -> int:
     print(f"wrote {write_json(args.json, data)}")
     if not args.no_plot:
         out = Path(args.out)
-        for p in (plot_push(out / "push_recovery.png", log, peer_it, peer_wall, contact_err,
-                            com_err, force, args, hum.name),
+        for p in (plot_push(out / "push_recovery.png", log, peer_it, peer_wall, paper_it,
+                            paper_wall, contact_err, com_err, force, args, hum.name),
                   plot_levels(out / "push_recovery_levels.png", log, names,
                               f"push recovery on {hum.name}: NIPM per level")):
             if p is not None:
                 print(f"wrote {p}")
-    print(f"NIPM's max/median iterations per tick {nipm_it_ratio:.2f}: "
-          + ("<= 2" if nipm_it_ratio <= 2.0 else "ABOVE the target of 2"))
+    if paper_it_ratio is not None:
+        print(f"max/median Newton iterations per tick (target <= 2): NIPM in the paper's "
+              f"configuration {paper_it_ratio:.2f} ({'met' if paper_it_ratio <= 2.0 else 'NOT met'}); "
+              f"the robot's NIPM {nipm_it_ratio:.2f} (time {nipm_t_ratio:.2f})")
+    else:
+        print(f"NIPM's max/median iterations per tick {nipm_it_ratio:.2f}: "
+              + ("<= 2" if nipm_it_ratio <= 2.0 else "ABOVE the target of 2"))
     return 0 if finite and contact_err[:, 0].max() < 1e-3 else 1
 
 
@@ -264,7 +325,8 @@ RETIME_REPEAT = 5
 
 
 def retime(kept: dict, window: range, n: int, options: Options, with_peer: bool) -> dict:
-    """Best-of-``RETIME_REPEAT`` solve times (ms) of kept HLSPs: push window vs the other ticks."""
+    """Best-of-``RETIME_REPEAT`` solve times (ms) of kept HLSPs (with the warm start each
+    had in the run): push window vs the other ticks."""
     def best(fn) -> float:
         ts = []
         for _ in range(RETIME_REPEAT):
@@ -273,10 +335,11 @@ def retime(kept: dict, window: range, n: int, options: Options, with_peer: bool)
             ts.append(time.perf_counter() - t)
         return 1e3 * min(ts)
 
-    nipm = {k: best(lambda: solve(hl, options=options, n=n)) for k, hl in kept.items()}
+    nipm = {k: best(lambda: solve(hl, options=options, n=n, warm_start=ws))
+            for k, (hl, ws) in kept.items()}
     peer = {}
     if with_peer:
-        for k, hl in kept.items():
+        for k, (hl, _) in kept.items():
             lvn = peers.row_normalised(hl, n)
             peer[k] = best(lambda: peers.daqp_hierarchical(lvn, n))
     out = {"n_ordinary": sum(k not in window for k in kept)}
@@ -291,30 +354,37 @@ def retime(kept: dict, window: range, n: int, options: Options, with_peer: bool)
     return out
 
 
-def plot_push(path: Path, log: TickLog, peer_it, peer_wall, contact_err, com_err, force, args,
-              robot: str) -> Path | None:
+def plot_push(path: Path, log: TickLog, peer_it, peer_wall, paper_it, paper_wall, contact_err,
+              com_err, force, args, robot: str) -> Path | None:
     """Paper Fig. 8: per tick, solve time and iterations of NIPM and the peer; the residuals."""
     plt = pyplot()
     if plt is None:
         return None
     t = np.arange(len(log.step))
     fig, ax = plt.subplots(4, 1, figsize=(7, 8), sharex=True)
-    ax[0].semilogy(t, 1e3 * np.asarray(log.solve), lw=0.8, label="NIPM-HLSP solve")
-    ax[0].semilogy(t, 1e3 * np.asarray(log.step), lw=0.6, alpha=0.6, label="NIPM step (eval + solve)")
+    ax[0].semilogy(t, 1e3 * np.asarray(log.solve), lw=0.8, color="C0",
+                   label="NIPM-HLSP solve (the robot's)")
+    ax[0].semilogy(t, 1e3 * np.asarray(log.step), lw=0.6, alpha=0.6, color="C1",
+                   label="NIPM step (eval + solve)")
+    if np.isfinite(paper_wall).any():
+        ax[0].semilogy(t, 1e3 * paper_wall, lw=0.8, color="C2", label="NIPM, paper's configuration")
     if np.isfinite(peer_wall).any():
-        ax[0].semilogy(t, 1e3 * peer_wall, lw=0.8, label="DAQP hierarchical")
+        ax[0].semilogy(t, 1e3 * peer_wall, lw=0.8, color="C3", label="DAQP hierarchical")
     ax[0].set_ylabel("time (ms)")
     ax[0].legend(fontsize=7)
-    ax[1].plot(t, log.iterations, lw=0.8, label="NIPM Newton iterations")
+    ax[1].plot(t, log.iterations, lw=0.8, color="C0",
+               label=f"NIPM Newton iterations ({'cold' if args.cold else 'warm'} start)")
+    if np.isfinite(paper_it).any():
+        ax[1].plot(t, paper_it, lw=0.8, color="C2", label="NIPM, paper's configuration")
     if np.isfinite(peer_it).any():
-        ax[1].plot(t, peer_it, lw=0.8, label="DAQP active-set iterations")
+        ax[1].plot(t, peer_it, lw=0.8, color="C3", label="DAQP active-set iterations")
     ax[1].set_ylabel("iterations")
     ax[1].legend(fontsize=7)
     ax[2].semilogy(t, np.maximum(contact_err[:, 0], 1e-16), lw=0.8, label="feet, left hand (m)")
     ax[2].semilogy(t, np.maximum(com_err, 1e-16), lw=0.8, label="CoM to reference (m)")
     ax[2].set_ylabel("error (m)")
     ax[2].legend(fontsize=7)
-    ax[3].plot(t, force, lw=0.8, color="C3")
+    ax[3].plot(t, force, lw=0.8, color="C4")
     ax[3].set_ylabel("push (N)")
     ax[3].set_xlabel("control tick")
     for a in ax:
