@@ -131,8 +131,12 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
                               kkt_norm=0.0, converged=True)
     first_guess = True  # the plain least-squares step is still worth a try
     if guess is not None and options.polish and mi:
+        # up to 20 active-set steps from the previous active set: on the humanoid
+        # scenarios 9 in 10 accepted guesses need at most 10, and a failed guess
+        # costs every round before the interior point runs (a cap of 40 doubled the
+        # slowest push tick; 12 lost accepted guesses)
         pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, w, lam, options, fixed,
-                          rounds=min(mi + 3, 40), guess=guess)
+                          rounds=min(mi + 3, 20), guess=guess)
         if pp is not None:
             return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
                                   iterations=0, kkt_norm=pp.kkt_norm, converged=True,
