@@ -123,7 +123,7 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
         if mh:
             space.project(inactive.A, 1.0, out=A[mi:])
             # rows the active set already fixes cannot move: they stay satisfied
-            frozen = ~np.any(A[mi:], axis=1)
+            frozen = ~A[mi:].any(axis=1)
             if frozen.any():
                 kept = A[mi:][~frozen]
                 inactive.remove(frozen)
@@ -166,22 +166,25 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
             infos.append(info)
             continue
         # 2. the level's own active set: equalities and violated inequalities (24)
-        rows = np.vstack((sl.E, sl.G[viol]))
+        rows = np.vstack((sl.E, sl.G[viol])) if viol.any() else sl.E
         norms = np.concatenate((sl.e_norm, sl.g_norm[viol]))
-        owner = np.column_stack((np.full(rows.shape[0], k),
-                                 np.concatenate((sl.e_src, sl.g_src[viol])),
-                                 np.concatenate((sl.e_idx, sl.g_idx[viol])),
-                                 np.concatenate((np.ones(sl.me), sl.g_side[viol]))))
+        owner = None  # origins of the active rows, for the multipliers only
+        if want_mult:
+            owner = np.column_stack((np.full(rows.shape[0], k),
+                                     np.concatenate((sl.e_src, sl.g_src[viol])),
+                                     np.concatenate((sl.e_idx, sl.g_idx[viol])),
+                                     np.concatenate((np.ones(sl.me), sl.g_side[viol]))))
         if act_h.any():
             # 1. before them, the virtual level; a stored row is side * a / scale: its
             # multiplier acts on a with side / scale. One nullspace update takes both
             # (the nullspace of the union; one factorisation instead of two)
-            virtual = np.column_stack((inactive.level[act_h], inactive.src[act_h],
-                                       inactive.idx[act_h],
-                                       inactive.side[act_h] / inactive.scale[act_h]))
             rows = np.vstack((inactive.A[act_h], rows))
-            norms = np.concatenate((np.ones(virtual.shape[0]), norms))
-            owner = np.vstack((virtual, owner))
+            norms = np.concatenate((np.ones(int(act_h.sum())), norms))
+            if want_mult:
+                virtual = np.column_stack((inactive.level[act_h], inactive.src[act_h],
+                                           inactive.idx[act_h],
+                                           inactive.side[act_h] / inactive.scale[act_h]))
+                owner = np.vstack((virtual, owner))
             inactive.remove(act_h)
         space.add_active(rows, norms, owner)
         # 3. satisfied inequalities join the inactive set (bounds merge)

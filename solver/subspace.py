@@ -93,8 +93,9 @@ class NullspaceSubspace:
             form = choose_method(self.n_free, m_inactive, m_eq, m_in)
         return self._nf if form == "nf" else self._ls
 
-    def add_active(self, rows: np.ndarray, norms: np.ndarray, owner: np.ndarray) -> None:
-        """Nullspace update ``N <- N Z`` for newly active ``rows``."""
+    def add_active(self, rows: np.ndarray, norms: np.ndarray, owner: np.ndarray | None) -> None:
+        """Nullspace update ``N <- N Z`` for newly active ``rows`` (``owner``: their
+        origins, needed only when the stages are kept for the multipliers)."""
         if rows.shape[0] == 0 or self.n_free == 0:
             return
         ns = nullspace_basis(rows @ self.N, norms, self.options.rank_tol)
@@ -149,12 +150,15 @@ class SchurSubspace:
     def linear_solver(self, m_inactive: int, m_eq: int, m_in: int):
         return SchurForm(self.A_act, self.options.regularization)
 
-    def add_active(self, rows: np.ndarray, norms: np.ndarray, owner: np.ndarray) -> None:
-        """Append the rows that are independent of the active ones (pivoted QR)."""
+    def add_active(self, rows: np.ndarray, norms: np.ndarray, owner: np.ndarray | None) -> None:
+        """Append the rows that are independent of the active ones (pivoted QR);
+        ``owner``: their origins, for the multipliers (None: not kept)."""
         if rows.shape[0] == 0 or self.n_free == 0:
             return
         nz = norms > 0
         cand = np.vstack((self.A_act, rows[nz] / norms[nz, None]))
+        if owner is None:
+            owner = np.full((rows.shape[0], 4), np.nan)
         new_owner = owner[nz].copy()
         # a normalised row's multiplier acts on the original row divided by its norm
         new_owner[:, 3] /= norms[nz]
