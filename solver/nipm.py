@@ -252,7 +252,7 @@ def _make_result(levels, std, x, infos, mults, options, elapsed) -> Result:
         ae, ag = info["active_e"], info["active_g"]
         e_src, e_idx = sl.e_src[ae], sl.e_idx[ae]
         g_src, g_idx = sl.g_src[ag], sl.g_idx[ag]
-        lr.active_eq = _indices(e_idx[e_src == SRC_EQ])
+        lr.active_eq = e_idx[e_src == SRC_EQ]  # A_eq rows come first, in order
         lr.active_in = _indices(e_idx[e_src == SRC_IN], g_idx[g_src == SRC_IN])
         lr.active_bounds = _indices(e_idx[e_src == SRC_BOUND], g_idx[g_src == SRC_BOUND])
         out.append(lr)

@@ -8,6 +8,12 @@ import numpy as np
 
 __all__ = ["LevelResult", "LevelMultipliers", "Result"]
 
+# shared read-only empty defaults (a fresh array per field made results slow to build)
+_EMPTY_F = np.zeros(0)
+_EMPTY_F.flags.writeable = False
+_EMPTY_I = np.zeros(0, dtype=int)
+_EMPTY_I.flags.writeable = False
+
 
 @dataclass
 class LevelResult:
@@ -51,15 +57,15 @@ class LevelResult:
 
     name: str
     f: float = 0.0
-    eq_residual: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    in_violation: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    bound_violation: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    eq_residual: np.ndarray = field(default_factory=lambda: _EMPTY_F)
+    in_violation: np.ndarray = field(default_factory=lambda: _EMPTY_F)
+    bound_violation: np.ndarray = field(default_factory=lambda: _EMPTY_F)
     iterations: int = 0
     kkt_norm: float = 0.0
     n_remaining: int = 0
-    active_eq: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
-    active_in: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
-    active_bounds: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    active_eq: np.ndarray = field(default_factory=lambda: _EMPTY_I)
+    active_in: np.ndarray = field(default_factory=lambda: _EMPTY_I)
+    active_bounds: np.ndarray = field(default_factory=lambda: _EMPTY_I)
     n_virtual: int = 0
     method: str = "skipped"
     status: str = "skipped"
