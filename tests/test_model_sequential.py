@@ -65,6 +65,12 @@ def test_controller_steps_and_keeps_diagnostics():
     np.testing.assert_allclose(arm_objectives(q), arm_objectives(ref.u), rtol=1e-6, atol=1e-9)
     last = ctrl.last
     assert last.f.shape == (4,) and last.hlsp_iterations >= 0 and last.solve_time > 0
+    # the same run without the warm start ends at the same posture
+    cold = prob.controller(trust_radius=0.05, warm_start=False)
+    q_cold = STARTS[0].copy()
+    for _ in range(300):
+        q_cold = cold.step(q_cold, PARAMS)
+    np.testing.assert_allclose(arm_objectives(q_cold), arm_objectives(q), rtol=1e-6, atol=1e-9)
 
 
 def test_infeasible_level1_inequalities_front_end():

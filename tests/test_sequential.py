@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from solver import Level
+from solver import Level, solve
 from solver.sequential import (Controller, TrustRegion, adapt_radius, reduction_ratio,
                                solve_sequential, with_trust_region)
 
@@ -135,6 +135,32 @@ def test_real_time_mode_ends_at_the_same_optimum():
     assert max(radii) > 0.05  # good steps that hit the radius enlarged it
     info = ctrl.last
     assert info.eval_time >= 0 and info.solve_time > 0 and info.f.shape == (4,)
+
+
+def test_real_time_warm_start_solves_each_hlsp_exactly():
+    """The controller's warm start (default) only saves work: at every tick its HLSP
+    answer matches a cold solve of the same HLSP, level by level."""
+    lin = arm_levels()
+    ctrl = Controller(lin, retract, 3, trust_region=TrustRegion(radius=0.05, max_radius=0.5))
+    assert ctrl.warm_start
+    q = STARTS[1].copy()
+    warm_it = cold_it = 0
+    for _ in range(120):
+        q_new = ctrl.step(q)
+        info = ctrl.last
+        cold = solve(with_trust_region(lin(q), 3, info.radius), n=3)
+        assert info.hlsp.success and cold.success
+        np.testing.assert_allclose(info.hlsp.f, cold.f, rtol=1e-7, atol=1e-12)
+        warm_it += info.hlsp_iterations
+        cold_it += cold.iterations
+        q = q_new
+    assert warm_it < cold_it
+    # and without it the controller starts every HLSP cold
+    off = Controller(lin, retract, 3, trust_region=0.05, warm_start=False)
+    off.step(STARTS[1])
+    off.step(STARTS[1])
+    cold = solve(with_trust_region(lin(STARTS[1]), 3, off.last.radius), n=3)
+    assert off.last.hlsp_iterations == cold.iterations
 
 
 def test_radius_rule():
