@@ -221,9 +221,11 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         on = np.abs(r[S]) <= feas_tol[S]  # complementarity: only these may carry one
         if (lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S), initial=0.0))).any():
             # dependent rows: the basic multipliers may be negative where non-negative
-            # ones exist (only without fixed rows, whose sign is free)
+            # ones exist (only without fixed rows, whose sign is free); independent
+            # rows have unique multipliers
             sub = np.zeros(int(np.count_nonzero(on)))
-            if nf or not _nonnegative_multipliers(A[S[on]], grad, sub):
+            if (nf or rows.rank == S.size
+                    or not _nonnegative_multipliers(A[S[on]], grad, sub)):
                 sat[S[lam_S < 0]] = False  # release every row pushing the wrong way
                 continue
             lam_S = np.zeros(S.size)
