@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -27,7 +28,7 @@ import numpy as np
 import pinocchio as pin
 
 from hlsp_model.robot import Robot, RobotModelNotFoundError, sample_humanoid, talos
-from solver import Level, Result
+from solver import Level, Result, solve
 
 
 @dataclass
@@ -213,6 +214,8 @@ class TickLog:
     level_inactive: list = field(default_factory=list)
     level_f: list = field(default_factory=list)
     status: list = field(default_factory=list)
+    kept: dict = field(default_factory=dict)      # tick -> (HLSP, warm start), for re-timing
+    retimed: np.ndarray | None = None             # best-of solve times (s), NaN if not kept
 
     def add(self, step: float, eval_time: float, solve_time: float, res: Result,
             levels: Sequence[Level] | None = None) -> None:
@@ -232,6 +235,24 @@ class TickLog:
         self.status.append(res.status)
         if levels is not None:
             self.level_inactive.append(inactive_counts(levels, res))
+
+    def keep(self, levels: Sequence[Level], warm_start=None) -> None:
+        """Keep the last tick's HLSP (and the warm start it was given) for :meth:`retime`."""
+        self.kept[len(self.step) - 1] = (levels, warm_start)
+
+    def retime(self, n: int, options=None, method: str = "auto", repeat: int = 5) -> np.ndarray:
+        """Solve every kept HLSP ``repeat`` times and keep the best time (s) per tick.
+
+        Single-shot times on a shared machine carry its noise (seen here: the same
+        300 ticks' median moving by 25 % from run to run); the best of a few repeats
+        of the same work does not.
+        """
+        out = np.full(len(self.step), np.nan)
+        for k, (levels, ws) in self.kept.items():
+            out[k] = best_of(lambda: solve(levels, method=method, options=options, n=n,
+                                           warm_start=ws), repeat)
+        self.retimed = out
+        return out
 
     def summary(self) -> dict:
         """Medians and maxima in ms (the JSON keys of the issue)."""
@@ -258,7 +279,30 @@ class TickLog:
             "median_level_ms": [float(x) for x in np.median(lt, axis=0)],
             "median_level_iterations": [float(x) for x in np.median(li, axis=0)],
             "max_level_iterations": [int(x) for x in li.max(axis=0)],
+            **self._retimed_summary(),
         }
+
+    def _retimed_summary(self) -> dict:
+        if self.retimed is None or not np.isfinite(self.retimed).any():
+            return {}
+        ok = np.isfinite(self.retimed)
+        solve_ms = 1e3 * self.retimed[ok]
+        # the step with its solve replaced by the best repeat (evaluation as measured)
+        step_ms = 1e3 * (np.asarray(self.step)[ok] - np.asarray(self.solve)[ok]) + solve_ms
+        return {"retimed_ticks": int(ok.sum()),
+                "retimed_median_solve_ms": float(np.median(solve_ms)),
+                "retimed_median_step_ms": float(np.median(step_ms)),
+                "retimed_max_step_ms": float(np.max(step_ms))}
+
+
+def best_of(fn, repeat: int = 5) -> float:
+    """Best wall time (s) of ``repeat`` calls of ``fn``."""
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
 
 
 def inactive_counts(levels: Sequence[Level], res: Result) -> list[int]:

@@ -359,6 +359,8 @@ def main(argv=None) -> int:
                     help="the paper's IPM without the active-set refinement")
     ap.add_argument("--cold", action="store_true",
                     help="no warm start: every HLSP starts from scratch (the paper's setting)")
+    ap.add_argument("--no-retime", action="store_true",
+                    help="skip re-timing every other tick's HLSP offline (best of 5)")
     ap.add_argument("--robot", default="talos", choices=["talos", "sample"])
     ap.add_argument("--no-codegen", action="store_true")
     ap.add_argument("--json", default="out/humanoid_dynamics.json")
@@ -379,7 +381,8 @@ def main(argv=None) -> int:
     print(f"hierarchy B: {prob}; built in {time.perf_counter() - t0:.2f} s "
           + (f"(C code {'from the cache' if cg.cache_hit else f'compiled in {cg.compile_time:.1f} s'})"
              if cg is not None else "(SX virtual machine)"))
-    run = simulate_stretch(wb, args.steps, args.stretch_start, args.hand_speed)
+    run = simulate_stretch(wb, args.steps, args.stretch_start, args.hand_speed,
+                           retime_every=0 if args.no_retime else 2)
     log, q, goal = run["log"], run["q"], run["goal"]
 
     s = log.summary()
@@ -394,6 +397,12 @@ def main(argv=None) -> int:
     print(f"  pinocchio terms median {1e3 * np.median(run['t_pin']):.3f} ms; evaluation "
           f"(pinocchio + linearise) median {s['median_eval_ms']:.3f} ms; NIPM solve median "
           f"{s['median_solve_ms']:.3f} ms (max {s['max_solve_ms']:.2f} ms)")
+    if "retimed_median_step_ms" in s:
+        print(f"  re-timed offline, best of 5 ({s['retimed_ticks']} ticks, the same HLSPs and warm "
+              f"starts, the machine's noise removed): step median {s['retimed_median_step_ms']:.3f} "
+              f"ms (solve {s['retimed_median_solve_ms']:.3f} ms), max "
+              f"{s['retimed_max_step_ms']:.3f} ms (budget {BUDGET_MS:g} ms: "
+              f"{'met' if s['retimed_median_step_ms'] <= BUDGET_MS else 'NOT met'})")
     print(f"  NIPM iterations per tick: median {s['median_iterations']:.0f}, max "
           f"{s['max_iterations']}; {s['ticks_without_iterations']} ticks solved without a Newton "
           f"iteration; {s['median_ms_per_iteration']:.3f} ms per iteration where it iterated; max "
@@ -424,6 +433,8 @@ def main(argv=None) -> int:
                              "median_iterations", "max_iterations", "median_ms_per_iteration",
                              "max_kkt_norm", "ticks_at_iteration_cap", "ticks_without_iterations")},
         "median_pinocchio_ms": 1e3 * float(np.median(run["t_pin"])),
+        **{k: s[k] for k in ("retimed_ticks", "retimed_median_solve_ms", "retimed_median_step_ms",
+                             "retimed_max_step_ms") if k in s},
         "budget_ms": BUDGET_MS, "budget_met": s["median_step_ms"] <= BUDGET_MS,
         "median_level_ms": dict(zip(names, s["median_level_ms"])),
         "median_level_iterations": dict(zip(names, s["median_level_iterations"])),
@@ -456,8 +467,11 @@ def main(argv=None) -> int:
 
 
 def simulate_stretch(wb: WholeBodyController, steps: int, stretch_start: int,
-                     hand_speed: float, gain: float = 2.0) -> dict:
-    """Run hierarchy B for ``steps`` ticks; the right hand reaches from ``stretch_start``."""
+                     hand_speed: float, gain: float = 2.0, retime_every: int = 0) -> dict:
+    """Run hierarchy B for ``steps`` ticks; the right hand reaches from ``stretch_start``.
+
+    ``retime_every``: re-time the HLSP of every so many ticks offline (best of 5) after
+    the run (0: none)."""
     hum, cfg = wb.hum, wb.cfg
     nv, dt = wb.nv, cfg.dt
     q = hum.q0.copy()
@@ -487,11 +501,15 @@ def simulate_stretch(wb: WholeBodyController, steps: int, stretch_start: int,
                 v_des *= hand_speed / speed
             params["right_hand_ref"] = p_hand + dt * v_des
             t_pin[k] = time.perf_counter() - t_start
+            prev = wb.ctrl.last
+            guess = prev.hlsp.warm_start if prev is not None and wb.ctrl.warm_start else None
             u_next = wb.step(u, params)
             t_step = time.perf_counter() - t_start
             last = wb.ctrl.last
-            log.add(t_step, t_pin[k] + last.eval_time, last.solve_time, last.hlsp,
-                    wb.solved_hlsp())
+            hlsp = wb.solved_hlsp()
+            log.add(t_step, t_pin[k] + last.eval_time, last.solve_time, last.hlsp, hlsp)
+            if retime_every and k % retime_every == 0:
+                log.keep(hlsp, guess)
             if not np.all(np.isfinite(u_next)):
                 print(f"tick {k}: the solution is not finite")
                 finite = False
@@ -503,6 +521,8 @@ def simulate_stretch(wb: WholeBodyController, steps: int, stretch_start: int,
             contact_err[k] = contact_errors(hum, q, wb.targets)
             hand_dist[k + 1] = np.linalg.norm(hum.placement(q, hum.right_hand).translation - goal)
             v_max[k] = np.abs(v[6:]).max()
+        if retime_every:
+            log.retime(wb.prob.nx, wb.ctrl.options, wb.ctrl.method)
     return {"log": log, "q": q, "goal": goal, "t_pin": t_pin, "contact_err": contact_err,
             "hand_dist": hand_dist, "v_max": v_max, "saturated": saturated, "excess": excess,
             "finite": finite}

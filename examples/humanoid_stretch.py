@@ -47,7 +47,7 @@ from hlsp_model.robot import frame_pose_task, frame_position_task  # noqa: E402
 from humanoid_common import (TickLog, load_humanoid, plot_postures, plot_solver_ticks,  # noqa: E402
                              pose_error, print_levels, right_hand_goal, support_box, write_json)
 from solver import Options, single_blas_thread  # noqa: E402
-from solver.sequential import TrustRegion, level_objectives_at_zero  # noqa: E402
+from solver.sequential import TrustRegion, level_objectives_at_zero, with_trust_region  # noqa: E402
 
 BUDGET_MS = 2.0
 
@@ -83,6 +83,8 @@ def main(argv=None) -> int:
                     help="the paper's IPM without the active-set refinement")
     ap.add_argument("--cold", action="store_true",
                     help="no warm start: every HLSP starts from scratch (the paper's setting)")
+    ap.add_argument("--no-retime", action="store_true",
+                    help="skip re-timing every tick's HLSP offline (best of 5)")
     ap.add_argument("--robot", default="talos", choices=["talos", "sample"])
     ap.add_argument("--no-codegen", action="store_true", help="CasADi SX virtual machine, no C")
     ap.add_argument("--json", default="out/humanoid_stretch.json")
@@ -116,11 +118,15 @@ def main(argv=None) -> int:
         # warm-up (first calls into LAPACK, buffers): not a control tick
         prob.linearize(u, {"q_now": u})
         for k in range(args.steps):
+            guess = ctrl.last.hlsp.warm_start if ctrl.last is not None and not args.cold else None
             t_start = time.perf_counter()
             u_next = ctrl.step(u, {"q_now": u})
             t_step = time.perf_counter() - t_start
             last = ctrl.last
             log.add(t_step, last.eval_time, last.solve_time, last.hlsp)
+            if not args.no_retime:
+                log.keep(with_trust_region(prob.linearize(u, {"q_now": u}), prob.nx, last.radius),
+                         guess)
             radius[k] = last.radius
             if not np.all(np.isfinite(u_next)):
                 print(f"tick {k}: non-finite configuration")
@@ -129,6 +135,9 @@ def main(argv=None) -> int:
             errs = [pose_error(hum, u, f, targets[f]) for f in hum.contact_frames]
             contact_err[k] = [max(e[0] for e in errs), max(e[1] for e in errs)]
             hand_dist[k + 1] = np.linalg.norm(hum.placement(u, hum.right_hand).translation - goal)
+
+        if not args.no_retime:
+            log.retime(prob.nx, options, args.method)
 
     final_f = level_objectives_at_zero(prob.linearize(u, {"q_now": u}))
     final_res = {name: float(np.sqrt(f)) for name, f in zip(prob.level_names, final_f)}
@@ -145,6 +154,12 @@ def main(argv=None) -> int:
           f"(budget {BUDGET_MS:g} ms: {'met' if s['median_step_ms'] <= BUDGET_MS else 'NOT met'})")
     print(f"  evaluation median {s['median_eval_ms']:.3f} ms; NIPM solve median "
           f"{s['median_solve_ms']:.3f} ms (max {s['max_solve_ms']:.2f} ms)")
+    if "retimed_median_step_ms" in s:
+        print(f"  re-timed offline, best of 5 per tick (the same HLSPs and warm starts, the "
+              f"machine's noise removed): step median {s['retimed_median_step_ms']:.3f} ms "
+              f"(solve {s['retimed_median_solve_ms']:.3f} ms), max {s['retimed_max_step_ms']:.3f} "
+              f"ms (budget {BUDGET_MS:g} ms: "
+              f"{'met' if s['retimed_median_step_ms'] <= BUDGET_MS else 'NOT met'})")
     print(f"  NIPM iterations per tick: median {s['median_iterations']:.0f}, max "
           f"{s['max_iterations']}; {s['ticks_without_iterations']} ticks solved without a Newton "
           f"iteration; {s['median_ms_per_iteration']:.3f} ms per iteration where it iterated; "
@@ -168,6 +183,8 @@ def main(argv=None) -> int:
                              "median_iterations", "max_iterations", "median_ms_per_iteration",
                              "max_kkt_norm", "ticks_at_iteration_cap", "ticks_without_iterations")},
         "budget_ms": BUDGET_MS, "budget_met": s["median_step_ms"] <= BUDGET_MS,
+        **{k: s[k] for k in ("retimed_ticks", "retimed_median_solve_ms", "retimed_median_step_ms",
+                             "retimed_max_step_ms") if k in s},
         "median_level_ms": dict(zip(names, s["median_level_ms"])),
         "median_level_iterations": dict(zip(names, s["median_level_iterations"])),
         "final_level_residuals": final_res,

@@ -53,8 +53,8 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 import peers  # noqa: E402
-from humanoid_common import (TickLog, level_objectives, load_humanoid, plot_levels,  # noqa: E402
-                             print_levels, pyplot, write_json)
+from humanoid_common import (TickLog, best_of, level_objectives, load_humanoid,  # noqa: E402
+                             plot_levels, print_levels, pyplot, write_json)
 from humanoid_dynamics import BUDGET_MS, DynamicsConfig, WholeBodyController, contact_errors  # noqa: E402
 from solver import Options, single_blas_thread, solve  # noqa: E402
 
@@ -328,12 +328,7 @@ def retime(kept: dict, window: range, n: int, options: Options, with_peer: bool)
     """Best-of-``RETIME_REPEAT`` solve times (ms) of kept HLSPs (with the warm start each
     had in the run): push window vs the other ticks."""
     def best(fn) -> float:
-        ts = []
-        for _ in range(RETIME_REPEAT):
-            t = time.perf_counter()
-            fn()
-            ts.append(time.perf_counter() - t)
-        return 1e3 * min(ts)
+        return 1e3 * best_of(fn, RETIME_REPEAT)
 
     nipm = {k: best(lambda: solve(hl, options=options, n=n, warm_start=ws))
             for k, (hl, ws) in kept.items()}

@@ -63,6 +63,8 @@ def test_humanoid_stretch(tmp_path, robot):
                               "right hand", "velocity regularisation"]
     assert data["max_contact_position_error_m"] < 1e-3
     assert data["right_hand_distance_final_m"] < data["right_hand_distance_start_m"]
+    assert data["warm_start"] and data["retimed_ticks"] == 4
+    assert 0 < data["retimed_median_solve_ms"] <= data["retimed_median_step_ms"]
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
@@ -72,6 +74,7 @@ def test_humanoid_dynamics(tmp_path, robot):
     assert len(data["levels"]) == 6
     assert data["n_variables"] == data["nv"] + 36
     assert data["max_contact_position_error_m"] < 1e-4
+    assert data["warm_start"] and data["retimed_ticks"] == 2
 
 
 @pytest.mark.skipif(not _talos_available(), reason="the push scenario is set up for Talos; "
@@ -81,6 +84,9 @@ def test_push_recovery(tmp_path):
                        "--push-ticks", "2", "--lower-ticks", "0", "6")
     assert len(data["levels"]) == 5
     assert "nipm_max_over_median_iterations" in data and "nipm_max_over_median_time" in data
+    # the paper's configuration watched the same HLSPs and held the contacts too
+    assert data["paper_nipm_max_iterations"] >= data["paper_nipm_median_iterations"] > 0
+    assert data["paper_nipm_max_level2_residual"] < 1e-6
     try:
         import daqp  # noqa: F401
     except ImportError:
