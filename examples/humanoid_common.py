@@ -418,6 +418,9 @@ def plot_solver_ticks(path: Path, log: TickLog, title: str, budget_ms: float | N
     ax[0].plot(t, 1e3 * np.asarray(log.step), lw=0.8, label="step (eval + solve)")
     ax[0].plot(t, 1e3 * np.asarray(log.solve), lw=0.8, label="NIPM solve")
     ax[0].plot(t, 1e3 * np.asarray(log.eval), lw=0.8, label="evaluation")
+    if log.retimed is not None and np.isfinite(log.retimed).any():
+        ok = np.isfinite(log.retimed)
+        ax[0].plot(t[ok], 1e3 * log.retimed[ok], lw=0.8, label="NIPM solve, best of 5")
     if budget_ms is not None:
         ax[0].axhline(budget_ms, color="k", ls="--", lw=0.8, label=f"budget {budget_ms:g} ms")
     ax[0].set_ylabel("time (ms)")
@@ -425,7 +428,9 @@ def plot_solver_ticks(path: Path, log: TickLog, title: str, budget_ms: float | N
     ax[0].legend(fontsize=7, ncol=2)
     ax[1].plot(t, it, lw=0.8, color="C3")
     ax[1].set_ylabel("NIPM iterations")
-    ax[2].plot(t, 1e3 * np.asarray(log.solve) / np.maximum(it, 1), lw=0.8, color="C4")
+    # only ticks that iterated: a warm-started tick may need no Newton iteration
+    ax[2].plot(t[it > 0], 1e3 * np.asarray(log.solve)[it > 0] / it[it > 0], ".", ms=3,
+               color="C4")
     ax[2].set_ylabel("ms / iteration")
     ax[3].semilogy(t, np.maximum(np.asarray(log.kkt_max), 1e-18), lw=0.8, color="C5")
     ax[3].set_ylabel("max KKT norm")
