@@ -68,23 +68,31 @@ def standardize(level: Level, n: int) -> StandardLevel:
         e_idx.append(np.arange(m))
 
     def add_two_sided(A, lo, up, src):
+        """Rows of ``A`` (None: the identity, for bounds) between ``lo`` and ``up``."""
+        def rows_of(idx):
+            if A is not None:
+                return A[idx]
+            out = np.zeros((idx.size, n))
+            out[np.arange(idx.size), idx] = 1.0
+            return out
+
         twin = lo == up
-        if np.any(twin):
-            rows = np.flatnonzero(twin)
-            E_parts.append(A[rows])
+        if twin.any():
+            rows = twin.nonzero()[0]
+            E_parts.append(rows_of(rows))
             e_parts.append(lo[rows])
             e_src.append(np.full(rows.size, src))
             e_idx.append(rows)
-        low = np.flatnonzero(np.isfinite(lo) & ~twin)
-        upp = np.flatnonzero(np.isfinite(up) & ~twin)
+        low = (np.isfinite(lo) & ~twin).nonzero()[0]
+        upp = (np.isfinite(up) & ~twin).nonzero()[0]
         if low.size:
-            G_parts.append(A[low])
+            G_parts.append(rows_of(low))
             g_parts.append(lo[low])
             g_src.append(np.full(low.size, src))
             g_idx.append(low)
             g_side.append(np.ones(low.size, dtype=int))
         if upp.size:
-            G_parts.append(-A[upp])
+            G_parts.append(-rows_of(upp))
             g_parts.append(-up[upp])
             g_src.append(np.full(upp.size, src))
             g_idx.append(upp)
@@ -93,7 +101,7 @@ def standardize(level: Level, n: int) -> StandardLevel:
     if level.A_in is not None and level.A_in.shape[0]:
         add_two_sided(level.A_in, level.lb, level.ub, SRC_IN)
     if level.x_lb is not None:
-        add_two_sided(np.eye(n), level.x_lb, level.x_ub, SRC_BOUND)
+        add_two_sided(None, level.x_lb, level.x_ub, SRC_BOUND)
 
     def cat(parts, shape):
         return np.concatenate(parts) if parts else np.zeros(shape)
