@@ -65,7 +65,7 @@ def test_warm_start_saves_iterations_on_the_case_set():
         warm = solve(c.levels, n=c.n, warm_start=cold.warm_start)
         total_cold += cold.iterations
         total_warm += warm.iterations
-    assert total_warm < 0.25 * total_cold, (total_warm, total_cold)
+    assert total_warm < 0.1 * total_cold, (total_warm, total_cold)
 
 
 @pytest.mark.parametrize("case", ["c_mixnp_n38_p5_s1", "c_mixnp_n74_p6_s1", "c_mixnp_n74_p4_s2"])
