@@ -32,9 +32,10 @@ def upper_solve(R: np.ndarray, b: np.ndarray, trans: bool = False) -> np.ndarray
 def lstsq_min_norm(M: np.ndarray, b: np.ndarray, rank_tol: float) -> np.ndarray:
     """The minimum-norm least-squares solution of ``M y ~ b``.
 
-    Rows of full rank, no more than the columns (the common case here): one pivoted QR
-    of ``M^T``, ``y = Q R^{-T} P^T b``. Otherwise LAPACK dgelsy (complete orthogonal
-    factorisation), about twice as slow at these sizes.
+    Independent rows, no more than the columns (the common case here): one pivoted QR
+    of ``M^T``, ``y = Q R^{-T} P^T b``; independent columns: one pivoted QR of ``M``,
+    the unique least-squares solution. Otherwise (rank deficient) LAPACK dgelsy
+    (complete orthogonal factorisation), about twice as slow at these sizes.
     """
     m, k = M.shape
     if m == 0 or k == 0:
@@ -54,6 +55,19 @@ def lstsq_min_norm(M: np.ndarray, b: np.ndarray, rank_tol: float) -> np.ndarray:
             u[:m, 0] = upper_solve(qr[:m, :m], b[perm] / norms[perm], trans=True)
             y, _, info = lapack.dormqr("L", "N", qr, tau, u, 64)
             return y[:, 0]
+    else:
+        # independent columns (more rows than columns): the least-squares solution is
+        # unique, and the same for scaled columns; unit columns for the rank decision
+        norms = np.sqrt(np.einsum("ij,ij->j", M, M))
+        if norms.min() > rank_tol * norms.max():
+            qr, jpvt, tau, _, info = lapack.dgeqp3(M / norms)
+            d0, dl = abs(qr[0, 0]), abs(qr[k - 1, k - 1])
+            if d0 > 0 and dl > rank_tol * d0 and info == 0:
+                qtb, _, info = lapack.dormqr("L", "T", qr, tau, b.reshape(-1, 1).astype(float), 64)
+                y = np.zeros(k)
+                perm = jpvt - 1
+                y[perm] = upper_solve(qr[:k, :k], qtb[:k, 0]) / norms[perm]
+                return y
     rhs = np.zeros((max(m, k), 1))
     rhs[:m, 0] = b
     lwork = max(1, 2 * min(m, k) + 3 * k + 1, 2 * min(m, k) + 1) + 64 * k
