@@ -32,42 +32,27 @@ def upper_solve(R: np.ndarray, b: np.ndarray, trans: bool = False) -> np.ndarray
 def lstsq_min_norm(M: np.ndarray, b: np.ndarray, rank_tol: float) -> np.ndarray:
     """The minimum-norm least-squares solution of ``M y ~ b``.
 
-    Independent rows, no more than the columns (the common case here): one pivoted QR
-    of ``M^T``, ``y = Q R^{-T} P^T b``; independent columns: one pivoted QR of ``M``,
-    the unique least-squares solution. Otherwise (rank deficient) LAPACK dgelsy
-    (complete orthogonal factorisation), about twice as slow at these sizes.
+    LAPACK dgelsy (complete orthogonal factorisation). For wide matrices of some size
+    with independent rows (a level's equality rows in the refinement) one pivoted QR of
+    ``M^T``, ``y = Q R^{-T} P^T b``, costs about a third fewer instructions; below
+    that size the extra numpy calls cost more than they save (callgrind counts).
     """
     m, k = M.shape
     if m == 0 or k == 0:
         return np.zeros(k)
-    if m <= k:
+    if m <= k and m * k >= 300:
         # rows scaled to unit norm for the rank decision; with full row rank the
         # system is consistent and the scaling leaves its solutions unchanged
         norms = np.sqrt(np.einsum("ij,ij->i", M, M))
         if norms.min() > rank_tol * norms.max():  # a rounding-noise row is no row
             qr, jpvt, tau, _, info = lapack.dgeqp3((M / norms[:, None]).T)
             d0, dl = abs(qr[0, 0]), abs(qr[m - 1, m - 1])
-        else:
-            d0 = dl = info = 0
-        if d0 > 0 and dl > rank_tol * d0 and info == 0:
-            u = np.zeros((k, 1))
-            perm = jpvt - 1
-            u[:m, 0] = upper_solve(qr[:m, :m], b[perm] / norms[perm], trans=True)
-            y, _, info = lapack.dormqr("L", "N", qr, tau, u, 64)
-            return y[:, 0]
-    else:
-        # independent columns (more rows than columns): the least-squares solution is
-        # unique, and the same for scaled columns; unit columns for the rank decision
-        norms = np.sqrt(np.einsum("ij,ij->j", M, M))
-        if norms.min() > rank_tol * norms.max():
-            qr, jpvt, tau, _, info = lapack.dgeqp3(M / norms)
-            d0, dl = abs(qr[0, 0]), abs(qr[k - 1, k - 1])
             if d0 > 0 and dl > rank_tol * d0 and info == 0:
-                qtb, _, info = lapack.dormqr("L", "T", qr, tau, b.reshape(-1, 1).astype(float), 64)
-                y = np.zeros(k)
+                u = np.zeros((k, 1))
                 perm = jpvt - 1
-                y[perm] = upper_solve(qr[:k, :k], qtb[:k, 0]) / norms[perm]
-                return y
+                u[:m, 0] = upper_solve(qr[:m, :m], b[perm] / norms[perm], trans=True)
+                y, _, info = lapack.dormqr("L", "N", qr, tau, u, 64)
+                return y[:, 0]
     rhs = np.zeros((max(m, k), 1))
     rhs[:m, 0] = b
     lwork = max(1, 2 * min(m, k) + 3 * k + 1, 2 * min(m, k) + 1) + 64 * k
