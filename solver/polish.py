@@ -212,19 +212,22 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         if S.size and (r[S] < -feas_tol[S]).any():
             return None  # dependent saturated rows the others push past their bound
         r_eq = E @ z + r_eq0
-        grad = E.T @ r_eq + A[V].T @ r[V]
+        # the gradient of the one-sided penalties: a "violated" row the candidate left
+        # on the right side of its bound (within the tolerance) contributes nothing
+        grad = E.T @ r_eq + A[V].T @ np.minimum(r[V], 0.0)
         # multipliers of the enforced rows (a basic solution: dependent rows get zero)
         mult = np.zeros(nf + S.size)
+        on = np.abs(r[S]) <= feas_tol[S]  # complementarity: only these may carry one
         if rows is not None and rows.rank:
             mult[rows.rows] = rows.multipliers(grad)
+            on[rows.rows[rows.rows >= nf] - nf] = True  # enforced: on the bound to rounding
         lam_F, lam_S = mult[:nf], mult[nf:]
-        on = np.abs(r[S]) <= feas_tol[S]  # complementarity: only these may carry one
         if (lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S), initial=0.0))).any():
             # dependent rows: the basic multipliers may be negative where non-negative
             # ones exist (only without fixed rows, whose sign is free); independent
             # rows have unique multipliers
             sub = np.zeros(int(np.count_nonzero(on)))
-            if (nf or rows.rank == S.size
+            if (nf or rows.rank == S.size or not sub.size
                     or not _nonnegative_multipliers(A[S[on]], grad, sub)):
                 sat[S[lam_S < 0]] = False  # release every row pushing the wrong way
                 continue
@@ -236,14 +239,16 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
             stat -= fixed.T @ lam_F
         stat_n = float(np.max(np.abs(stat), initial=0.0))
         # relative to the size of the terms that cancel at the optimum, not of their sum
-        terms = np.abs(E).T @ np.abs(r_eq) + np.abs(A[V]).T @ np.abs(r[V])
+        terms = np.abs(E).T @ np.abs(r_eq) + np.abs(A[V]).T @ np.abs(np.minimum(r[V], 0.0))
         if S.size:
             terms += np.abs(A[S]).T @ lam_S
         if stat_n > 1e-8 * (1.0 + float(np.max(terms, initial=0.0))):
             return None
         lam_new = np.zeros(A.shape[0])
         lam_new[S] = lam_S
-        lam_new[V] = -np.minimum(r[V], 0.0)
+        # a "violated" row within the tolerance of its bound is on it, not violated
+        # (else the level's active set would fix a rounding-level violation)
+        lam_new[V] = np.where(r[V] < -feas_tol[V], -r[V], 0.0)
         w_new = np.maximum(r, 0.0)
         w_new[S[on]] = 0.0
         return PolishedPoint(z=z, r_eq=r_eq, r=r, w=w_new, lam=lam_new, kkt_norm=stat_n)
