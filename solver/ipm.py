@@ -177,8 +177,8 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
                                                                and compn < 0.1 * last_try))
         if attempt and not (first or last):
             # retrying an unchanged guess that failed before would only fail again
-            guess = np.concatenate(guessed_active_set(gamma, w, lam))
-            attempt = failed_guess is None or not np.array_equal(guess, failed_guess)
+            current = np.concatenate(guessed_active_set(gamma, w, lam))
+            attempt = failed_guess is None or not np.array_equal(current, failed_guess)
         if attempt:
             if not first:
                 last_try = compn
@@ -190,7 +190,7 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
                                       iterations=iterations, kkt_norm=pp.kkt_norm,
                                       converged=True, polished=True)
             if not (first or last):
-                failed_guess = guess
+                failed_guess = current
         if last:
             kkt, converged = kkt_test()
             break

@@ -114,20 +114,6 @@ class NullspaceStage:
             mu = cq[:, 0]
         return mu / self.scale
 
-    def particular_solution(self, rhs: np.ndarray) -> np.ndarray:
-        """A solution ``z`` of ``(A N) z = rhs`` on the factorised rows (basic solution).
-
-        ``rhs`` has one entry per row given to :func:`nullspace_basis`.
-        """
-        nr = self.Z.shape[0]
-        r = self.rank
-        c = (rhs[self.rows] / self.scale)[:, None]
-        k = self.tau.size
-        qtc, _, info = lapack.dormqr("L", "T", self.qr[:, :k], self.tau, c, 64)
-        z = np.zeros(nr)
-        z[self.perm[:r]] = upper_solve(self.qr[:r, :r], qtc[:r, 0])
-        return z
-
 
 def nullspace_basis(AN: np.ndarray, row_norms: np.ndarray, rank_tol: float) -> NullspaceStage | None:
     """Nullspace basis of the projected active rows ``AN`` (shape ``(m, n_r)``).

@@ -7,11 +7,15 @@ problem is an equality-constrained least-squares problem
 
     ``min ||E z + r_eq0||^2 + ||A_V z + r0_V||^2  s.t.  A_S z + r0_S = 0``
 
-solved exactly by the same nullspace method (pivoted QR). The candidate is
-accepted only if it satisfies every KKT condition of the level's convex problem
-(primal feasibility of all other rows, the violated rows still violated, and
+solved exactly, as the minimum-norm correction of the current point, through one
+column-pivoted QR of the saturated rows (their independent subset, an orthonormal
+basis of their nullspace, their multipliers). The candidate is accepted only if it
+satisfies every KKT condition of the level's convex problem (primal feasibility of
+all other rows, stationarity with the one-sided gradient of the violated rows, and
 non-negative multipliers of the saturated rows); it is then the level's exact
-optimum, to rounding. Otherwise the interior-point iterations go on.
+optimum, to rounding. Otherwise primal active-set steps follow for a few rounds, and
+then the interior-point iterations go on. The same steps start from the previous
+problem's active set in a warm start (:mod:`solver.warm_start`).
 
 Why: with saturated rows the IPM's normal equations grow weights ``lam / w``
 without bound and the stationarity residual stalls well above ``1e-12`` (the
@@ -128,8 +132,7 @@ def guessed_active_set(gamma: np.ndarray, w: np.ndarray, lam: np.ndarray):
 
 
 def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
-                 fixed=None, rounds: int = 3, guess=None,
-                 ratio_steps: bool | None = None) -> PolishedPoint | None:
+                 fixed=None, rounds: int = 3, guess=None) -> PolishedPoint | None:
     """Try to turn an interior point into the exact optimum of the level.
 
     Parameters are those of :func:`solver.ipm.solve_level` plus the current
@@ -138,12 +141,11 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     active-set steps taken from the guess: rows the candidate breaks join it,
     violated rows it satisfies leave it, a saturated row with a negative
     multiplier is released. ``guess``, masks ``(saturated, violated)``, replaces the
-    guess read off ``w`` and ``lam`` (a warm start); the steps from it then add
-    broken rows one at a time, by a ratio test from the last point that kept them
-    all. Returns None when no candidate passed the KKT check.
+    guess read off ``w`` and ``lam`` (a warm start); the steps from it then add broken
+    rows by a ratio test from the last point that kept them all: the first row to
+    block, with the rows that block at the same point. Returns None when no candidate
+    passed the KKT check.
     """
-    if ratio_steps is None:
-        ratio_steps = guess is not None
     elastic = gamma > 0.0
     if guess is None:
         sat, viol = guessed_active_set(gamma, w, lam)
@@ -184,20 +186,20 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
             viol |= broken & elastic
             hard = broken & ~elastic
             held = hard & (r_cur >= -feas_tol)
-            if ratio_steps and held.any():
+            if guess is not None and held.any():
                 # warm start: a primal active-set step, towards the candidate until
                 # the first hard row that held reaches its bound, adding only that
                 # row (adding every broken row overshoots: on hierarchy A, a warm
                 # start whose one released row made 23 rows break). From an interior
                 # point near the optimum the broken rows are the missing ones: all join.
-                rows = held.nonzero()[0]
-                t = np.maximum(r_cur[rows], 0.0) / (r_cur[rows] - r[rows])
+                blocking = held.nonzero()[0]
+                t = np.maximum(r_cur[blocking], 0.0) / (r_cur[blocking] - r[blocking])
                 t_min = float(np.min(t))
                 z_cur = z_cur + t_min * (z - z_cur)
                 r_cur = r_cur + t_min * (r - r_cur)
                 # ties join together: rows a higher level left exactly on their bound
                 # all block at t = 0 (one per round crawled through 30 such rows)
-                sat[rows[t <= t_min + 1e-12]] = True
+                sat[blocking[t <= t_min + 1e-12]] = True
                 sat |= hard & ~held  # rows broken already before the step
             else:
                 sat |= hard

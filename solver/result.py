@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .warm_start import WarmStart
 
 __all__ = ["LevelResult", "LevelMultipliers", "Result"]
 
@@ -127,7 +131,7 @@ class Result:
     iterations: int
     time: float
     multipliers: list[LevelMultipliers] | None = None
-    warm_start: object = None
+    warm_start: "WarmStart | None" = None
 
     @property
     def nit(self) -> int:

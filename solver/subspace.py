@@ -7,8 +7,9 @@
   active rows stay explicit constraints ``A_A dx = 0`` of every Newton step,
   solved through the Schur complement ``A_A C^{-1} A_A^T`` (two factorisations).
 
-Both record, per active row, its origin ``(level, block, index, sign)`` (one
-row of a float array) so that multipliers can be reported on the user's rows.
+When multipliers are wanted, both record per active row its origin ``(level, block,
+index, sign)`` (one row of a float array) so that they can be reported on the user's
+rows.
 """
 
 from __future__ import annotations

@@ -48,6 +48,13 @@ class WarmStart:
     saturated: list = field(default_factory=list)
     violated: list = field(default_factory=list)
 
+    def __post_init__(self) -> None:
+        if len(self.saturated) != len(self.violated):
+            raise ValueError("WarmStart: saturated and violated need one entry per level")
+        # the lookups need sorted keys (a record built by hand need not be)
+        self.saturated = [np.sort(np.asarray(k, dtype=np.int64)) for k in self.saturated]
+        self.violated = [np.sort(np.asarray(k, dtype=np.int64)) for k in self.violated]
+
     def record(self, k: int, saturated: np.ndarray, violated: np.ndarray) -> None:
         """Store level ``k``'s active rows (keys)."""
         while len(self.saturated) <= k:

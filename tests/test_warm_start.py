@@ -106,6 +106,19 @@ def test_warm_start_is_ignored_without_refinement():
 def test_bad_warm_start_raises():
     with pytest.raises(ValueError, match="warm_start must be a solver.WarmStart"):
         solve([Level(A_eq=np.eye(2), b_eq=np.ones(2))], warm_start={"saturated": []})
+    with pytest.raises(ValueError, match="one entry per level"):
+        WarmStart(saturated=[[1]], violated=[])
+
+
+def test_hand_built_record_is_sorted():
+    """A record built by hand, keys in any order, guides the solve like the solver's own."""
+    levels = [Level(x_lb=-np.ones(3), x_ub=np.ones(3), name="box"),
+              Level(A_eq=np.eye(3), b_eq=np.array([3.0, -4.0, 0.5]), name="target")]
+    own = solve(levels).warm_start
+    shuffled = WarmStart(saturated=[k[::-1] for k in own.saturated],
+                         violated=[k[::-1] for k in own.violated])
+    res = solve(levels, warm_start=shuffled)
+    assert res.iterations == 0 and np.allclose(res.x, [1.0, -1.0, 0.5])
 
 
 def test_record_names_the_rows_that_acted():
