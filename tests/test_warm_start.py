@@ -145,7 +145,9 @@ def test_warm_start_never_changes_the_answer(problem, seed, scale):
     assert np.all(np.isfinite(warm.x))
     if not (warm.success and cold.success):
         return
-    floor = 1e-15  # see test_every_method_agrees_with_auto
+    # objectives below 1e-10 tie: rows of norm up to 1e3 leave residuals of 1e-6 after a
+    # cold solve where the warm start's vertex gives an exact 0 (3000-example run)
+    floor = 1e-10
     assert lex_compare(np.maximum(warm.f, floor), np.maximum(cold.f, floor), 1e-5, 1e-5) == 0, (
         warm.f, cold.f)
     try:
