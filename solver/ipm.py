@@ -89,10 +89,29 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
     mi = A.shape[0]
     ne = n_elastic  # rows [0, ne) are elastic, [ne, mi) hard
     z = np.zeros(nr)
-    r_eq = r_eq0.copy()
-    r = r0.copy()
     gamma = np.zeros(mi)
     gamma[:ne] = 1.0
+    if me == 0 and mi and np.all(r0 >= 0.0):
+        # every row already holds: z = 0 is optimal (f = 0), e.g. joint limits
+        # that are not reached; no Newton iteration needed
+        return LevelIPMResult(z=z, r_eq=r_eq0.copy(), r=r0.copy(), w=r0.copy(),
+                              lam=np.zeros(mi), iterations=0, kkt_norm=0.0, converged=True)
+    first_guess = True  # the plain least-squares step is still worth a try
+    if guess is not None and options.polish and mi:
+        # up to 20 active-set steps from the previous active set: on the humanoid
+        # scenarios 9 in 10 accepted guesses need at most 10, and a failed guess
+        # costs every round before the interior point runs (a cap of 40 doubled the
+        # slowest push tick; 12 lost accepted guesses). Tried before the interior
+        # point is set up: most warm-started levels need nothing else.
+        pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, None, None, options, fixed,
+                          rounds=min(mi + 3, 20), guess=guess)
+        if pp is not None:
+            return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
+                                  iterations=0, kkt_norm=pp.kkt_norm, converged=True,
+                                  polished=True)
+        first_guess = bool(guess[0].any() or guess[1].any())  # else it was that step
+    r_eq = r_eq0.copy()
+    r = r0.copy()
     inv_s2 = np.ones(mi)
     inv_s2[:ne] = 1.0 / row_scale[:ne] ** 2
 
@@ -122,26 +141,6 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
     last_try = np.inf
     failed_guess = None
     has_fixed = fixed is not None and fixed.shape[0] > 0
-    if me == 0 and mi and np.all(r0 >= 0.0):
-        # every row already holds: z = 0 is optimal (f = 0), e.g. joint limits
-        # that are not reached; no Newton iteration needed
-        lam[:] = 0.0
-        w[:] = r0
-        return LevelIPMResult(z=z, r_eq=r_eq, r=r, w=w.copy(), lam=lam.copy(), iterations=0,
-                              kkt_norm=0.0, converged=True)
-    first_guess = True  # the plain least-squares step is still worth a try
-    if guess is not None and options.polish and mi:
-        # up to 20 active-set steps from the previous active set: on the humanoid
-        # scenarios 9 in 10 accepted guesses need at most 10, and a failed guess
-        # costs every round before the interior point runs (a cap of 40 doubled the
-        # slowest push tick; 12 lost accepted guesses)
-        pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, w, lam, options, fixed,
-                          rounds=min(mi + 3, 20), guess=guess)
-        if pp is not None:
-            return LevelIPMResult(z=pp.z, r_eq=pp.r_eq, r=pp.r, w=pp.w, lam=pp.lam,
-                                  iterations=0, kkt_norm=pp.kkt_norm, converged=True,
-                                  polished=True)
-        first_guess = bool(guess[0].any() or guess[1].any())  # else it was that step
     linear.begin(E, A)
 
     def kkt_test():

@@ -136,7 +136,8 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     """Try to turn an interior point into the exact optimum of the level.
 
     Parameters are those of :func:`solver.ipm.solve_level` plus the current
-    point ``z0``, slacks ``w`` and multipliers ``lam``; ``fixed`` rows must not
+    point ``z0``, slacks ``w`` and multipliers ``lam`` (not needed with a ``guess``);
+    ``fixed`` rows must not
     change (explicit active rows of the Schur form). ``rounds`` bounds the primal
     active-set steps taken from the guess: rows the candidate breaks join it,
     violated rows it satisfies leave it, a saturated row with a negative
