@@ -24,6 +24,10 @@ log = logging.getLogger(__name__)
 #: exactly at its limit gives bounds of 1e-22)
 HOLD_TOL = 1e-12
 
+_NO_ROWS = np.zeros(0, dtype=int)
+_NO_ROWS.flags.writeable = False
+_NO_KEYS = np.zeros(0, dtype=np.int64)
+
 
 def solve(levels: list[Level], method: str = "auto", options: Options | None = None,
           n: int | None = None, warm_start: WarmStart | None = None) -> Result:
@@ -94,8 +98,7 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
         t0 = time.perf_counter()
         nr = space.n_free
         info = {"iterations": 0, "kkt": 0.0, "n_remaining": nr, "method": "skipped",
-                "status": "skipped", "active_e": np.zeros(0, dtype=int),
-                "active_g": np.zeros(0, dtype=int), "n_virtual": 0}
+                "status": "skipped", "active_e": _NO_ROWS, "active_g": _NO_ROWS, "n_virtual": 0}
         if nr == 0 or (sl.me == 0 and sl.mi == 0):
             info["time"] = time.perf_counter() - t0
             infos.append(info)
@@ -109,7 +112,7 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
             # inactive set as they are
             info.update(method=space.linear_solver(inactive.m, 0, sl.mi).name, status="converged")
             if record is not None:
-                record.record(k, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+                record.record(k, _NO_KEYS, _NO_KEYS)
             if k < last_with_rows:
                 inactive.add(k, sl.G, sl.g, sl.g_src, sl.g_idx, sl.g_side, sl.g_norm)
             info["time"] = time.perf_counter() - t0

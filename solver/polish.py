@@ -73,18 +73,18 @@ class _GuessedRows:
 
     def __init__(self, C: np.ndarray, norms: np.ndarray, priority: np.ndarray | None,
                  rank_tol: float):
-        ok = (norms > 0).nonzero()[0]
-        if ok.size == C.shape[0]:
-            d = 1.0 / norms
-        elif ok.size:
-            C, norms = C[ok], norms[ok]
-            d = 1.0 / norms
-        else:  # only zero rows: nothing to enforce (Q = I)
-            ok = np.zeros(1, dtype=int)
-            C, d = C[:1], np.zeros(1)
-        if priority is not None and ok.size > 1:
-            order = np.argsort(np.argsort(priority[ok]))    # 0 = lowest priority
-            d *= 1.0 + order / ok.size                      # weights in [1, 2) after normalising
+        ok = None  # all rows (the common case), else the indices of the nonzero ones
+        if norms.min() <= 0.0:
+            ok = (norms > 0).nonzero()[0]
+            if ok.size:
+                C, norms = C[ok], norms[ok]
+            else:  # only zero rows: nothing to enforce (Q = I)
+                ok = np.zeros(1, dtype=int)
+                C, norms = C[:1], np.full(1, np.inf)
+        d = 1.0 / norms
+        if priority is not None and d.size > 1:
+            order = np.argsort(np.argsort(priority if ok is None else priority[ok]))
+            d *= 1.0 + order / d.size      # weights in [1, 2) after normalising; 0 = lowest
         self.qr, jpvt, self.tau, _, info = lapack.dgeqp3((C * d[:, None]).T)
         if info != 0:  # pragma: no cover - LAPACK argument error
             raise RuntimeError(f"dgeqp3 failed with info={info}")
@@ -92,7 +92,7 @@ class _GuessedRows:
         diag = np.abs(self.qr.diagonal()[:k])
         self.rank = int(np.count_nonzero(diag > rank_tol * diag[0])) if k and diag[0] > 0 else 0
         piv = jpvt[: self.rank] - 1
-        self.rows = ok[piv]          # the independent rows, in pivot order
+        self.rows = piv if ok is None else ok[piv]  # the independent rows, in pivot order
         self.d = d[piv]
 
     def _q(self, B: np.ndarray, trans: bool) -> np.ndarray:
@@ -148,11 +148,13 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     passed the KKT check.
     """
     elastic = gamma > 0.0
+    hard_row = ~elastic
     if guess is None:
         sat, viol = guessed_active_set(gamma, w, lam)
     else:
-        sat, viol = guess[0] & ~elastic, guess[1] & elastic
+        sat, viol = guess[0] & hard_row, guess[1] & elastic
     feas_tol = 1e-9 * (row_scale + np.abs(r0))
+    neg_tol = -feas_tol
     nf = 0 if fixed is None else fixed.shape[0]
     confidence = (None if guess is not None
                   else np.log10(np.maximum(lam, 1e-300) / np.maximum(w, 1e-300)))
@@ -182,11 +184,11 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
             z = z_cur.copy()
         r = A @ z + r0
         # KKT check of the level's convex problem; on failure, one active-set step
-        broken = ~sat & ~viol & (r < -feas_tol)
+        broken = (r < neg_tol) & ~(sat | viol)
         if broken.any():  # rows outside the guess must hold: they join it
             viol |= broken & elastic
-            hard = broken & ~elastic
-            held = hard & (r_cur >= -feas_tol)
+            hard = broken & hard_row
+            held = hard & (r_cur >= neg_tol)
             if guess is not None and held.any():
                 # warm start: a primal active-set step, towards the candidate until
                 # the first hard row that held reaches its bound, adding only that
