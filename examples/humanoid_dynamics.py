@@ -427,7 +427,7 @@ def main(argv=None) -> int:
         "robot": hum.name, "robot_note": hum.note, "nv": wb.nv, "n_variables": n_vars,
         "levels": list(prob.level_names), "steps": args.steps, "dt": cfg.dt,
         "backend": prob.backend, "trust_radius": cfg.trust_radius,
-        "polish": not args.no_polish, "warm_start": not args.cold,
+        "polish": not args.no_polish, "warm_start": not (args.cold or args.no_polish),
         **{k: s[k] for k in ("median_step_ms", "max_step_ms", "p95_step_ms", "median_eval_ms",
                              "max_eval_ms", "median_solve_ms", "max_solve_ms",
                              "median_iterations", "max_iterations", "median_ms_per_iteration",

@@ -148,7 +148,8 @@ def main(argv=None) -> int:
     s = log.summary()
     print(f"\n{args.steps} ticks, trust radius <= {args.trust_radius} ({radius[-1]:.3g} at the end); "
           f"one S-HLSP step per tick, NIPM method {args.method!r}, refinement "
-          f"{'off' if args.no_polish else 'on'}, {'cold start' if args.cold else 'warm start'}")
+          f"{'off' if args.no_polish else 'on'}, "
+          f"{'cold start' if args.cold or args.no_polish else 'warm start'}")
     print(f"step (evaluation + solve): median {s['median_step_ms']:.3f} ms, max "
           f"{s['max_step_ms']:.3f} ms, 95th percentile {s['p95_step_ms']:.3f} ms "
           f"(budget {BUDGET_MS:g} ms: {'met' if s['median_step_ms'] <= BUDGET_MS else 'NOT met'})")
@@ -195,7 +196,7 @@ def main(argv=None) -> int:
         "right_hand_distance_final_m": float(hand_dist[-1]),
         "right_hand_distance_converged_m": float(conv_dist),
         "trust_radius_initial": args.trust_radius, "trust_radius_final": float(radius[-1]),
-        "method": args.method, "polish": not args.no_polish, "warm_start": not args.cold,
+        "method": args.method, "polish": not args.no_polish, "warm_start": not (args.cold or args.no_polish),
         "per_tick": {"step_ms": 1e3 * np.asarray(log.step), "iterations": log.iterations,
                      "eval_ms": 1e3 * np.asarray(log.eval), "solve_ms": 1e3 * np.asarray(log.solve)},
     }

@@ -205,7 +205,7 @@ def main(argv=None) -> int:
           f"{'met' if s['median_step_ms'] <= BUDGET_MS else 'NOT met'}); evaluation median "
           f"{s['median_eval_ms']:.3f} ms, NIPM solve median {s['median_solve_ms']:.3f} ms")
     print(f"NIPM (the robot's: refinement {'off' if args.no_polish else 'on'}, "
-          f"{'cold' if args.cold else 'warm'} start): Newton iterations per tick median "
+          f"{'cold' if args.cold or args.no_polish else 'warm'} start): Newton iterations per tick median "
           f"{np.median(it):.0f}, max {it.max():.0f} (max/median {nipm_it_ratio:.2f}); during and "
           f"after the push (ticks {window.start}-{window.stop - 1}): max {it[window].max():.0f}; "
           f"solve time max/median {nipm_t_ratio:.2f}")
@@ -368,7 +368,7 @@ def plot_push(path: Path, log: TickLog, peer_it, peer_wall, paper_it, paper_wall
     ax[0].set_ylabel("time (ms)")
     ax[0].legend(fontsize=7)
     ax[1].plot(t, log.iterations, lw=0.8, color="C0",
-               label=f"NIPM Newton iterations ({'cold' if args.cold else 'warm'} start)")
+               label=f"NIPM Newton iterations ({'cold' if args.cold or args.no_polish else 'warm'} start)")
     if np.isfinite(paper_it).any():
         ax[1].plot(t, paper_it, lw=0.8, color="C2", label="NIPM, paper's configuration")
     if np.isfinite(peer_it).any():

@@ -269,6 +269,8 @@ class Controller:
     warm_start : bool
         Start every HLSP from the previous tick's active sets (see
         :mod:`solver.warm_start`); the answer is the same, the work usually less.
+        It works through the refinement: with ``Options(polish=False)`` every HLSP
+        starts cold.
 
     Notes
     -----
