@@ -85,3 +85,16 @@ def test_regression(case, method):
     assert np.all(np.isfinite(res.x))
     assert res.success, res.message
     assert_lex_equal(res.f, f_ref, 1e-6, f"{case} {method}")
+
+
+@pytest.mark.xfail(strict=True, reason="known limitation: after a warm start a level leaves a "
+                   "row on its bound to rounding; the next level saturates it with a "
+                   "non-unique positive multiplier and the virtual level (23) activates it, "
+                   "so level 4 ends 1.2 % worse than the cascade (snf only; cold is right)")
+def test_known_degenerate_activation_after_warm_start():
+    data = np.load(DATA / "known" / "degenerate_activation_snf.npz")
+    levels, n = _load_levels(data, "problem"), int(data["n"])
+    _, f_ref = qp_cascade(levels, n)
+    before = solve(_load_levels(data, "before"), method="snf", n=n)
+    warm = solve(levels, method="snf", n=n, warm_start=before.warm_start)
+    assert lex_compare(warm.f, f_ref, 1e-5) <= 0, (warm.f, f_ref)
