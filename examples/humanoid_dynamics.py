@@ -501,15 +501,13 @@ def simulate_stretch(wb: WholeBodyController, steps: int, stretch_start: int,
                 v_des *= hand_speed / speed
             params["right_hand_ref"] = p_hand + dt * v_des
             t_pin[k] = time.perf_counter() - t_start
-            prev = wb.ctrl.last
-            guess = prev.hlsp.warm_start if prev is not None and wb.ctrl.warm_start else None
             u_next = wb.step(u, params)
             t_step = time.perf_counter() - t_start
             last = wb.ctrl.last
             hlsp = wb.solved_hlsp()
             log.add(t_step, t_pin[k] + last.eval_time, last.solve_time, last.hlsp, hlsp)
             if retime_every and k % retime_every == 0:
-                log.keep(hlsp, guess)
+                log.keep(hlsp, last.warm_start)
             if not np.all(np.isfinite(u_next)):
                 print(f"tick {k}: the solution is not finite")
                 finite = False

@@ -118,7 +118,6 @@ def main(argv=None) -> int:
         # warm-up (first calls into LAPACK, buffers): not a control tick
         prob.linearize(u, {"q_now": u})
         for k in range(args.steps):
-            guess = ctrl.last.hlsp.warm_start if ctrl.last is not None and not args.cold else None
             t_start = time.perf_counter()
             u_next = ctrl.step(u, {"q_now": u})
             t_step = time.perf_counter() - t_start
@@ -126,7 +125,7 @@ def main(argv=None) -> int:
             log.add(t_step, last.eval_time, last.solve_time, last.hlsp)
             if not args.no_retime:
                 log.keep(with_trust_region(prob.linearize(u, {"q_now": u}), prob.nx, last.radius),
-                         guess)
+                         last.warm_start)
             radius[k] = last.radius
             if not np.all(np.isfinite(u_next)):
                 print(f"tick {k}: non-finite configuration")

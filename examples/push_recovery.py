@@ -147,15 +147,13 @@ def main(argv=None) -> int:
             if pushing:
                 params["tau_ext"] = wb.push_torque(push)
             t_pin = time.perf_counter() - t_start
-            prev = wb.ctrl.last
-            guess = prev.hlsp.warm_start if prev is not None and wb.ctrl.warm_start else None
             u_next = wb.step(u, params)
             t_step = time.perf_counter() - t_start
             last = wb.ctrl.last
             hlsp = wb.solved_hlsp()
             log.add(t_step, t_pin + last.eval_time, last.solve_time, last.hlsp, hlsp)
             if k in window or k % 20 == 10:
-                kept[k] = (hlsp, guess)
+                kept[k] = (hlsp, last.warm_start)
             force[k] = args.push_force if pushing else 0.0
             if paper is not None:
                 t1 = time.perf_counter()
@@ -249,39 +247,35 @@ def main(argv=None) -> int:
     }
     paper_it_ratio = None
     if paper is not None:
-        pit, pt = paper_it[np.isfinite(paper_it)], paper_wall[np.isfinite(paper_wall)]
-        paper_it_ratio = float(pit.max() / max(np.median(pit), 1.0))
-        paper_t_ratio = float(pt.max() / np.median(pt))
+        w = watcher_stats(paper_it, paper_wall, window)
+        paper_it_ratio = w["it_ratio"]
         print(f"NIPM in the paper's configuration (no refinement, cold start; same HLSPs, "
-              f"watching): Newton iterations per tick median {np.median(pit):.0f}, max "
-              f"{pit.max():.0f} (max/median {paper_it_ratio:.2f}; push window max "
-              f"{np.nanmax(paper_it[window]):.0f}); solve time median {1e3 * np.median(pt):.3f} ms, "
-              f"max {1e3 * pt.max():.3f} ms (max/median {paper_t_ratio:.2f}); ticks with a level "
+              f"watching): Newton iterations per tick median {w['median_it']:.0f}, max "
+              f"{w['max_it']} (max/median {w['it_ratio']:.2f}; push window max "
+              f"{w['window_max_it']}); solve time median {w['median_ms']:.3f} ms, "
+              f"max {w['max_ms']:.3f} ms (max/median {w['t_ratio']:.2f}); ticks with a level "
               f"at the iteration cap {paper_capped}; its level-2 residual max "
               f"{np.sqrt(np.nanmax(paper_f2)):.2e}")
         data.update({
             "paper_nipm": "NIPM-HLSP with Options(polish=False), cold start, on the same HLSPs",
-            "paper_nipm_max_over_median_iterations": paper_it_ratio,
-            "paper_nipm_max_over_median_time": paper_t_ratio,
-            "paper_nipm_median_iterations": float(np.median(pit)),
-            "paper_nipm_max_iterations": int(pit.max()),
-            "paper_nipm_max_iterations_push_window": int(np.nanmax(paper_it[window])),
-            "paper_nipm_median_ms": 1e3 * float(np.median(pt)),
-            "paper_nipm_max_ms": 1e3 * float(pt.max()),
+            "paper_nipm_max_over_median_iterations": w["it_ratio"],
+            "paper_nipm_max_over_median_time": w["t_ratio"],
+            "paper_nipm_median_iterations": w["median_it"],
+            "paper_nipm_max_iterations": w["max_it"],
+            "paper_nipm_max_iterations_push_window": w["window_max_it"],
+            "paper_nipm_median_ms": w["median_ms"],
+            "paper_nipm_max_ms": w["max_ms"],
             "paper_nipm_ticks_at_cap": paper_capped,
             "paper_nipm_max_level2_residual": float(np.sqrt(np.nanmax(paper_f2))),
         })
         data["per_tick"].update({"paper_nipm_iterations": paper_it, "paper_nipm_ms": 1e3 * paper_wall})
     if with_peer:
-        pit = peer_it[np.isfinite(peer_it)]
-        pt = peer_wall[np.isfinite(peer_wall)]
-        peer_it_ratio = float(pit.max() / max(np.median(pit), 1))
-        peer_t_ratio = float(pt.max() / np.median(pt))
+        w = watcher_stats(peer_it, peer_wall, window)
         print(f"DAQP hierarchical (same HLSPs, row-normalised, watching): active-set iterations "
-              f"median {np.median(pit):.0f}, max {pit.max():.0f} (max/median {peer_it_ratio:.2f}; "
-              f"push window max {np.nanmax(peer_it[window]):.0f}); time per call median "
-              f"{1e3 * np.median(pt):.3f} ms, max {1e3 * pt.max():.3f} ms (max/median "
-              f"{peer_t_ratio:.2f}); DAQP's own solve time median "
+              f"median {w['median_it']:.0f}, max {w['max_it']} (max/median {w['it_ratio']:.2f}; "
+              f"push window max {w['window_max_it']}); time per call median "
+              f"{w['median_ms']:.3f} ms, max {w['max_ms']:.3f} ms (max/median "
+              f"{w['t_ratio']:.2f}); DAQP's own solve time median "
               f"{1e3 * np.nanmedian(peer_solve):.3f} ms; failures {peer_fail}; its level-2 "
               f"residual max {np.sqrt(np.nanmax(peer_f2)):.2e}")
         print(f"  re-timed, best of {RETIME_REPEAT}: median {retimed['peer_median_ms']:.3f} ms over the "
@@ -289,11 +283,11 @@ def main(argv=None) -> int:
               f"{retimed['peer_push_over_median']:.2f}")
         data.update({
             "peer": "daqp hierarchical (row-normalised copy, cold start)",
-            "peer_max_over_median_iterations": peer_it_ratio,
-            "peer_max_over_median_time": peer_t_ratio,
-            "peer_median_iterations": float(np.median(pit)), "peer_max_iterations": int(pit.max()),
-            "peer_max_iterations_push_window": int(np.nanmax(peer_it[window])),
-            "peer_median_ms": 1e3 * float(np.median(pt)), "peer_max_ms": 1e3 * float(pt.max()),
+            "peer_max_over_median_iterations": w["it_ratio"],
+            "peer_max_over_median_time": w["t_ratio"],
+            "peer_median_iterations": w["median_it"], "peer_max_iterations": w["max_it"],
+            "peer_max_iterations_push_window": w["window_max_it"],
+            "peer_median_ms": w["median_ms"], "peer_max_ms": w["max_ms"],
             "peer_median_internal_ms": 1e3 * float(np.nanmedian(peer_solve)),
             "peer_failures": peer_fail,
             "peer_max_level2_residual": float(np.sqrt(np.nanmax(peer_f2))),
@@ -322,6 +316,18 @@ def main(argv=None) -> int:
 
 
 RETIME_REPEAT = 5
+
+
+def watcher_stats(iterations: np.ndarray, wall: np.ndarray, window: slice) -> dict:
+    """Per-tick statistics of a solver that watched the run (NaN: tick not solved):
+    medians and maxima of iterations and time (ms), their max/median ratios (the
+    median counted as at least one iteration) and the push window's worst count."""
+    it, t = iterations[np.isfinite(iterations)], wall[np.isfinite(wall)]
+    return {"median_it": float(np.median(it)), "max_it": int(it.max()),
+            "it_ratio": float(it.max() / max(np.median(it), 1.0)),
+            "t_ratio": float(t.max() / np.median(t)),
+            "window_max_it": int(np.nanmax(iterations[window])),
+            "median_ms": 1e3 * float(np.median(t)), "max_ms": 1e3 * float(t.max())}
 
 
 def retime(kept: dict, window: range, n: int, options: Options, with_peer: bool) -> dict:

@@ -191,10 +191,11 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
             held = hard & (r_cur >= neg_tol)
             if guess is not None and held.any():
                 # warm start: a primal active-set step, towards the candidate until
-                # the first hard row that held reaches its bound, adding only that
-                # row (adding every broken row overshoots: on hierarchy A, a warm
-                # start whose one released row made 23 rows break). From an interior
-                # point near the optimum the broken rows are the missing ones: all join.
+                # the first hard row that held reaches its bound, adding only the rows
+                # that block there (adding every broken row overshoots: on hierarchy A,
+                # a warm start whose one released row made 23 rows break). From an
+                # interior point near the optimum the broken rows are the missing ones:
+                # all join.
                 blocking = held.nonzero()[0]
                 t = np.maximum(r_cur[blocking], 0.0) / (r_cur[blocking] - r[blocking])
                 t_min = float(np.min(t))

@@ -225,6 +225,8 @@ class StepInfo:
         Converge mode: the step was taken after a second-order correction.
     hlsp : Result or None
         The HLSP result itself (per-level iterations, KKT norms, n_r, ...).
+    warm_start : WarmStart or None
+        Real time: the record the HLSP was warm-started from (None: a cold start).
     """
 
     f: np.ndarray
@@ -240,6 +242,7 @@ class StepInfo:
     accepted: bool = True
     corrected: bool = False
     hlsp: object = None
+    warm_start: object = None
 
 
 def _solve_step(levels, nx, radius, method, options, warm_start=None):
@@ -318,7 +321,7 @@ class Controller:
         self.last = StepInfo(f=f, f_predicted=f_pred, radius=self.radius, step_norm=step,
                              hit_radius=hit, hlsp_iterations=res.iterations,
                              hlsp_status=res.status, eval_time=t_eval, solve_time=t_solve,
-                             ratio=ratio, accepted=True, hlsp=res)
+                             ratio=ratio, accepted=True, hlsp=res, warm_start=guess)
         if not np.all(np.isfinite(dx)):  # pragma: no cover - the solver never returns NaN
             raise FloatingPointError("HLSP step is not finite")
         return self.retract(u, dx)

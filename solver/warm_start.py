@@ -9,8 +9,8 @@ row or variable index, side), so the record survives changes of the numbers.
 Given such a record, each level first tries the previous tick's active set with
 the active-set refinement of :mod:`solver.polish`, before any Newton iteration.
 The refined point is accepted only when it passes the level's full KKT check,
-so a wrong guess costs one refinement and changes nothing else: the interior
-point method then runs as in a cold start.
+so a wrong guess costs its active-set rounds (at most 20) and changes nothing
+else: the interior point method then runs as in a cold start.
 """
 
 from __future__ import annotations
