@@ -1,5 +1,11 @@
 """Named regression tests: problems the property-based tests found while the solver was built.
 
+Every problem has its reference answer stored beside it (``<problem>.reference.json``,
+written once by ``tests/make_references.py``: an exact SVD-nullspace cascade on active
+sets guessed by a peer QP cascade, KKT-certified, with its provenance). The tests compare
+every level with it (no level is skipped because a higher one looked better) and check
+our answer's own KKT certificate; no peer solver runs here.
+
 * ``centring_cycle``: one level, rows of norm 0.07..270; a duality measure taken in
   row-normalised units made Mehrotra's centring cycle (40+ iterations, wrong answer).
 * ``far_scaled_rows``: row scales 1e-3..1e3 and far targets: the last level's IPM
@@ -29,17 +35,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from oracle import assert_lex_equal, qp_cascade
-from solver import Level, solve
-from solver.io import read_case
-from test_properties import lex_compare
+from certificate import certify, lex_equal
+from make_references import load_npz_levels, load_problem, load_reference, problems
+from solver import solve
 
 DATA = Path(__file__).parent / "data" / "regressions"
 CASES = sorted(p.name[: -len(".hlsp.txt")] for p in DATA.glob("*.hlsp.txt"))
-
-
 WARM = sorted(p.stem for p in (DATA / "warm").glob("*.npz"))
-FIELDS = ("A_eq", "b_eq", "A_in", "lb", "ub", "x_lb", "x_ub")
+METHODS = ["auto", "nf", "ls", "snf"]
 
 
 def test_all_regressions_present():
@@ -48,53 +51,65 @@ def test_all_regressions_present():
                     "warm_one_sided_gradient", "zero_column_nnls"]
 
 
-def _load_levels(data, group: str) -> list[Level]:
-    return [Level(**{f: data[f"{group}_{k}_{f}"] for f in FIELDS if f"{group}_{k}_{f}" in data},
-                  name=f"L{k + 1}") for k in range(int(data[f"{group}_p"]))]
+@pytest.mark.parametrize("path", problems(), ids=lambda p: p.name)
+def test_stored_reference_is_certified(path):
+    """The stored answer still passes the KKT certificate and matches its objectives."""
+    levels, n = load_problem(path)
+    ref = load_reference(path)
+    assert ref["x"].shape == (n,) and ref["f"].shape == (len(levels),)
+    assert "KKT-certified" in ref["method"]
+    failed = [k for k, c in enumerate(certify(levels, ref["x"])) if not c.ok]
+    assert not failed, f"stored reference fails the certificate at level(s) {failed}"
+    from oracle import level_objectives
+    assert lex_equal(level_objectives(levels, ref["x"]), ref["f"], 1e-12) is None
 
 
-@pytest.mark.parametrize("method", ["auto", "nf", "ls", "snf"])
+def check_against_reference(levels, res, ref, what: str, rtol: float = 1e-6) -> None:
+    """Finite, every level tied with the stored reference, and KKT-certified."""
+    assert np.all(np.isfinite(res.x)), what
+    bad = lex_equal(res.f, ref["f"], rtol)
+    assert bad is None, (f"{what}: level {bad + 1} f = {res.f[bad]!r}, reference "
+                         f"{ref['f'][bad]!r} ({ref['method']}); all f {res.f.tolist()}")
+    failed = [(k, c.residual) for k, c in enumerate(certify(levels, res.x)) if not c.ok]
+    assert not failed, f"{what}: KKT certificate fails at (level, residual) {failed}"
+
+
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("case", WARM)
 def test_refinement_regression(case, method):
-    """Cold and (with a ``before`` problem) warm-started: no crash, never lexicographically
-    worse than a DAQP cascade, and warm agrees with cold."""
-    data = np.load(DATA / "warm" / f"{case}.npz")
-    levels, n = _load_levels(data, "problem"), int(data["n"])
-    try:
-        _, f_ref = qp_cascade(levels, n)
-    except RuntimeError:  # one of them is feasible only up to rounding
-        _, f_ref = qp_cascade(levels, n, feas_slack=1e-9)
+    """Cold and (with a ``before`` problem) warm-started: the stored answer on every level."""
+    path = DATA / "warm" / f"{case}.npz"
+    data = np.load(path)
+    levels, n = load_npz_levels(data), int(data["n"])
+    ref = load_reference(path)
     cold = solve(levels, method=method, n=n)
-    assert np.all(np.isfinite(cold.x))
-    assert lex_compare(cold.f, f_ref, 1e-5) <= 0, (cold.f, f_ref)
+    check_against_reference(levels, cold, ref, f"{case} {method} cold")
     if "before_p" in data:
-        before = solve(_load_levels(data, "before"), method=method, n=n)
+        before = solve(load_npz_levels(data, "before"), method=method, n=n)
         warm = solve(levels, method=method, n=n, warm_start=before.warm_start)
-        assert np.all(np.isfinite(warm.x))
-        assert lex_compare(warm.f, f_ref, 1e-5) <= 0, (warm.f, f_ref)
-        floor = 1e-15
-        assert lex_compare(np.maximum(warm.f, floor), np.maximum(cold.f, floor), 1e-5, 1e-5) == 0
+        check_against_reference(levels, warm, ref, f"{case} {method} warm")
 
 
-@pytest.mark.parametrize("method", ["auto", "nf", "ls", "snf"])
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("case", CASES)
 def test_regression(case, method):
-    c = read_case(DATA / f"{case}.hlsp.txt")
-    _, f_ref = qp_cascade(c.levels, c.n)
-    res = solve(c.levels, method=method, n=c.n)
-    assert np.all(np.isfinite(res.x))
+    path = DATA / f"{case}.hlsp.txt"
+    levels, n = load_problem(path)
+    res = solve(levels, method=method, n=n)
     assert res.success, res.message
-    assert_lex_equal(res.f, f_ref, 1e-6, f"{case} {method}")
+    check_against_reference(levels, res, load_reference(path), f"{case} {method}")
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation: after a warm start a level leaves a "
-                   "row on its bound to rounding; the next level saturates it with a "
-                   "non-unique positive multiplier and the virtual level (23) activates it, "
-                   "so level 4 ends 1.2 % worse than the cascade (snf only; cold is right)")
+@pytest.mark.xfail(strict=False, reason="known limitation (issue 12, item 4): after a warm "
+                   "start a level leaves a row on its bound to rounding; the next level "
+                   "saturates it with a non-unique positive multiplier and the virtual level "
+                   "(23) activates it, so level 4 ends 1.2 % worse than the cascade (snf "
+                   "only; cold is right). Whether the rounding happens depends on the CPU and "
+                   "BLAS (a 1e-15 perturbation flips it in 10 of 20 draws): not strict")
 def test_known_degenerate_activation_after_warm_start():
-    data = np.load(DATA / "known" / "degenerate_activation_snf.npz")
-    levels, n = _load_levels(data, "problem"), int(data["n"])
-    _, f_ref = qp_cascade(levels, n)
-    before = solve(_load_levels(data, "before"), method="snf", n=n)
+    path = DATA / "known" / "degenerate_activation_snf.npz"
+    data = np.load(path)
+    levels, n = load_npz_levels(data), int(data["n"])
+    before = solve(load_npz_levels(data, "before"), method="snf", n=n)
     warm = solve(levels, method="snf", n=n, warm_start=before.warm_start)
-    assert lex_compare(warm.f, f_ref, 1e-5) <= 0, (warm.f, f_ref)
+    check_against_reference(levels, warm, load_reference(path), "degenerate activation snf warm")
