@@ -6,6 +6,9 @@ which peers fail it according to the folder's peers_table.txt. Prints a table, w
 JSON and a Markdown page (default docs/external_outcomes.md).
 
     python examples/bench_external.py [--repeat 3] [--caps 20 100] [--md docs/external_outcomes.md]
+        [--json out/bench_external.json] [--out out]
+
+It draws no figure (``--no-plot`` is accepted, as by every example).
 
 Right/wrong is reported for every iteration cap in ``--caps`` (the real-time default 20,
 and 100 for offline use); iterations and time for the first cap that solves the problem.
@@ -13,8 +16,6 @@ and 100 for offline use); iterations and time for the first cap that solves the 
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -23,7 +24,9 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
 
+from common import json_path, parser, write_json  # noqa: E402
 from solver import Options, single_blas_thread, solve  # noqa: E402
 from solver.io import read_case, read_solution  # noqa: E402
 
@@ -45,12 +48,13 @@ def peers_failing(table: Path) -> dict[str, list[str]]:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=3)
+    ap = parser(__doc__, "bench_external",
+                plot_help="accepted for a common command line (this script draws no figure)")
+    ap.add_argument("--repeat", type=int, default=3, help="timed solves per problem (default 3)")
     ap.add_argument("--caps", type=int, nargs="+", default=[20, 100],
-                    help="Newton iteration caps per level to try")
-    ap.add_argument("--json", default="out/bench_external.json")
-    ap.add_argument("--md", default="docs/external_outcomes.md")
+                    help="Newton iteration caps per level to try (default 20 100)")
+    ap.add_argument("--md", default="docs/external_outcomes.md",
+                    help="Markdown page of the outcomes (default docs/external_outcomes.md)")
     args = ap.parse_args(argv)
     if not EXTERNAL.is_dir():
         print(f"{EXTERNAL} is absent: nothing to run")
@@ -90,9 +94,7 @@ def main(argv=None) -> None:
                   + f" {row['iterations']:6d} {row['time_ms']:8.2f}  {', '.join(row['peers_failing'])}")
     right = {c: sum(r["right"][c] for r in rows) for c in caps}
     print("\nright with auto, nf and ls: " + ", ".join(f"{right[c]} of {len(rows)} at cap {c}" for c in caps))
-    out = Path(args.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"caps": caps, "rows": rows}, indent=1))
+    out = write_json(json_path(args), {"caps": caps, "rows": rows})
     md = ["# External test problems: outcomes\n",
           "`python examples/bench_external.py` on the problems of `../shared/external` (SOTH's "
           "stacks, LexLS's test problem, Maros-Meszaros QPs as 2-level HLSPs). Right = every "

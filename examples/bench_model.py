@@ -26,8 +26,10 @@ evaluation-time trade-off behind the default flags (slow: about a minute).
 
 Usage::
 
-    python examples/bench_model.py [--json out/bench_model.json] [--stack chain|tree|both]
-                                   [--sweep] [--cache-dir DIR]
+    python examples/bench_model.py [--json out/bench_model.json] [--out out]
+                                   [--stack chain|tree|both] [--sweep] [--cache-dir DIR]
+
+It draws no figure (``--no-plot`` is accepted, as by every example).
 """
 
 from __future__ import annotations
@@ -37,10 +39,9 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
+import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -48,7 +49,12 @@ from pathlib import Path  # noqa: E402
 import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
 import hlsp_model as hm  # noqa: E402
+from common import json_path, parser, write_json  # noqa: E402
 from solver import single_blas_thread, solve  # noqa: E402
 
 N_JOINTS = 38
@@ -310,9 +316,9 @@ def print_table(r: dict) -> None:
                   f"{row['eval_us']:7.2f} us")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--json", default="out/bench_model.json", help="where to write the results")
+def main(argv=None) -> None:
+    ap = parser(__doc__, "bench_model",
+                plot_help="accepted for a common command line (this script draws no figure)")
     ap.add_argument("--stack", choices=["chain", "tree", "both"], default="both",
                     help="38-joint serial chain (deep: the expensive case), humanoid-like tree, "
                          "or both")
@@ -320,7 +326,7 @@ def main() -> None:
     ap.add_argument("--cache-dir", default=None,
                     help="compile cache (default: a fresh temporary directory, so the compile "
                          "time is measured)")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     stacks = ["chain", "tree"] if args.stack == "both" else [args.stack]
     result = {"machine": machine(), "stacks": {}}
     with tempfile.TemporaryDirectory(prefix="hlsp_bench_") as tmp:
@@ -330,10 +336,7 @@ def main() -> None:
                 print()
             result["stacks"][stack] = run(stack, cache, args.sweep)
             print_table(result["stacks"][stack])
-    out = Path(args.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
-    print(f"\nwrote {out}")
+    print(f"\nwrote {write_json(json_path(args), result)}")
 
 
 if __name__ == "__main__":

@@ -10,15 +10,16 @@ same run the peers when installed:
   same copy (``nipm-n``).
 
 The C++ reference's recorded median time is shown from the ``.ref.txt`` files
-(another run, so only an order of magnitude). Prints a table and writes JSON.
+(another run, so only an order of magnitude). Prints a table, writes JSON (with the
+peers' versions: DAQP's iteration counts and times change between its versions) and a
+PNG of the times per case.
 
-    python examples/bench_solver.py [--cases 'c_*'] [--repeat 15] [--json out/bench_solver.json]
+    python examples/bench_solver.py [--cases 'c_*'] [--repeat 15] [--no-peers]
+        [--json out/bench_solver.json] [--out out] [--no-plot]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import sys
 import time
@@ -31,7 +32,9 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 import peers  # noqa: E402
-from solver import Options, single_blas_thread, solve  # noqa: E402
+from common import (SOLVER_COLORS, daqp_label, json_path, legend_outside, parser,  # noqa: E402
+                    peer_versions, pyplot, save, versions_line, write_json)
+from solver import single_blas_thread, solve  # noqa: E402
 from solver.io import read_case, read_solution  # noqa: E402
 
 DATA = HERE.parent / "tests" / "data"
@@ -71,11 +74,10 @@ def objectives(levels, x):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__, "bench_solver")
     ap.add_argument("--cases", default="*", help="glob over the case names (default: all)")
-    ap.add_argument("--repeat", type=int, default=15)
-    ap.add_argument("--json", default="out/bench_solver.json")
-    ap.add_argument("--no-peers", action="store_true")
+    ap.add_argument("--repeat", type=int, default=15, help="timed solves per case (default 15)")
+    ap.add_argument("--no-peers", action="store_true", help="NIPM-HLSP only")
     args = ap.parse_args(argv)
 
     files = sorted(DATA.glob(f"{args.cases}.hlsp.txt"))
@@ -144,10 +146,50 @@ def main(argv=None):
               % (np.median([r["time_auto_ms"] for r in n74]), max(r["time_auto_ms"] for r in n74),
                  np.median([r.get("time_cpp_reference_ms", np.nan) for r in n74])))
     print("levels that reached the iteration cap:", sum(r["cap_reached"] for r in rows))
-    out = Path(args.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"machine": os.uname().machine, "rows": rows}, indent=1))
-    print(f"wrote {out}")
+    if have_cascade or have_daqp:
+        print(versions_line())
+    versions = peer_versions()
+    data = {"machine": os.uname().machine, "daqp_version": versions["daqp"],
+            "peer_versions": versions, "rows": rows}
+    print(f"wrote {write_json(json_path(args), data)}")
+    if not args.no_plot and rows:
+        png = plot(Path(args.out) / "bench_solver.png", rows)
+        if png is not None:
+            print(f"wrote {png}")
+
+
+def plot(path: Path, rows: list[dict]) -> Path | None:
+    """Median solve time per case: NIPM-HLSP and the peers of the same run (log scale)."""
+    plt = pyplot()
+    if plt is None:
+        return None
+    c = SOLVER_COLORS
+    rows = sorted(rows, key=lambda r: (r["n"], r["case"]))
+    x = np.arange(len(rows))
+    series = [("time_auto_ms", "NIPM-HLSP (auto)", c["nipm"], "o"),
+              ("time_cascade_ms", f"{daqp_label('cascade')} (qpsolvers)", c["cascade"], "s"),
+              ("time_nipm_normalised_ms", "NIPM-HLSP, row-normalised copy", c["nipm"], "o"),
+              ("time_daqp_hierarchical_ms", f"{daqp_label()}, row-normalised copy", c["daqp"], "^"),
+              ("time_cpp_reference_ms", "C++ reference (recorded, another run)", c["cpp"], "x")]
+    fig, ax = plt.subplots(figsize=(10, 4.2))
+    for key, label, color, marker in series:
+        y = np.array([r.get(key, np.nan) for r in rows], dtype=float)
+        if np.isfinite(y).any():
+            hollow = key == "time_nipm_normalised_ms"
+            ax.semilogy(x, y, marker, ms=6 if hollow else 4, color=color,
+                        mfc="none" if hollow else color, ls="none", label=label)
+    wrong = [i for i, r in enumerate(rows) if r["wrong_level_auto"]]
+    if wrong:
+        ax.plot(wrong, [rows[i]["time_auto_ms"] for i in wrong], "o", ms=9, mfc="none",
+                color="k", label="NIPM-HLSP wrong")
+    ax.set_xticks(x)
+    ax.set_xticklabels([r["case"] for r in rows], rotation=90, fontsize=6)
+    ax.set_ylabel("median solve time (ms)")
+    ax.set_title("the case set: median of repeated solves, one BLAS thread", fontsize=9)
+    ax.grid(alpha=0.3)
+    legend_outside(ax)
+    fig.tight_layout()
+    return save(fig, path, plt)
 
 
 if __name__ == "__main__":

@@ -11,8 +11,6 @@ JSON (``rows``: one object per (m1, m2)) and a PNG like the paper's Fig. 1.
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -24,6 +22,8 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 import peers  # noqa: E402
+from common import (daqp_label, json_path, legend_outside, parser, peer_versions,  # noqa: E402
+                    pyplot, save, versions_line, write_json)
 from solver import Level, single_blas_thread, solve  # noqa: E402
 
 N = 60
@@ -66,11 +66,8 @@ def median_ms(fn, repeat: int) -> tuple[float, object]:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=7)
-    ap.add_argument("--json", default="out/equality_sweep.json")
-    ap.add_argument("--out", default="out", help="folder for the PNG")
-    ap.add_argument("--no-plot", action="store_true")
+    ap = parser(__doc__, "equality_sweep")
+    ap.add_argument("--repeat", type=int, default=7, help="timed solves per method (default 7)")
     args = ap.parse_args(argv)
     methods = ["nf", "ls", "snf"]
     with_cascade = peers.available("qpsolvers") and peers.available("daqp")
@@ -107,36 +104,40 @@ def main(argv=None) -> None:
     nf_vs_snf = [r["time_nf_ms"] / r["time_snf_ms"] for r in rows if r["m1"] > 0]
     print(f"\nall right: {all(r['right'] for r in rows)}; NIPM-nf / IPM-snf time ratio for m1 > 0: "
           f"median {np.median(nf_vs_snf):.2f}, max {max(nf_vs_snf):.2f}")
-    out = Path(args.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"n": N, "rows": rows}, indent=1))
-    print(f"wrote {out}")
+    if with_cascade or with_daqp:
+        print(versions_line())
+    versions = peer_versions()
+    data = {"n": N, "rows": rows, "daqp_version": versions["daqp"], "peer_versions": versions}
+    print(f"wrote {write_json(json_path(args), data)}")
     if not args.no_plot:
-        try:
-            import matplotlib
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-        except ImportError:
-            print("matplotlib not installed (pip install -e '.[plot]'): no figure")
-            return
-        fig, axes = plt.subplots(len(M1), 1, figsize=(6, 2.0 * len(M1)), sharex=True)
-        for ax, m1 in zip(axes, M1):
-            sel = [r for r in rows if r["m1"] == m1]
-            for key, label in [("time_nf_ms", "NIPM-nf"), ("time_ls_ms", "NIPM-ls"),
-                               ("time_snf_ms", "IPM-snf"), ("time_cascade_ms", "DAQP cascade"),
-                               ("time_daqp_hierarchical_ms", "DAQP hierarchical")]:
-                if key in sel[0]:
-                    ax.plot([r["m2"] for r in sel], [r[key] for r in sel], marker=".", label=label)
-            ax.set_ylabel("ms")
-            ax.set_title(f"m1 = {m1}", fontsize=9)
-            ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=7, ncol=3)
-        axes[-1].set_xlabel("m2 (rows on level 2)")
-        fig.tight_layout()
-        png = Path(args.out) / "equality_sweep.png"
-        png.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(png, dpi=90)
-        print(f"wrote {png}")
+        png = plot(Path(args.out) / "equality_sweep.png", rows)
+        if png is not None:
+            print(f"wrote {png}")
+
+
+def plot(path: Path, rows: list[dict]) -> Path | None:
+    """Paper Fig. 1: median time per method against m2, one panel per m1."""
+    plt = pyplot()
+    if plt is None:
+        return None
+    series = [("time_nf_ms", "NIPM-nf", "#1f77b4"), ("time_ls_ms", "NIPM-ls", "#ff7f0e"),
+              ("time_snf_ms", "IPM-snf", "#2ca02c"),
+              ("time_cascade_ms", f"{daqp_label('cascade')} (qpsolvers)", "#9467bd"),
+              ("time_daqp_hierarchical_ms", daqp_label(), "#d62728")]
+    fig, axes = plt.subplots(len(M1), 1, figsize=(8, 2.0 * len(M1)), sharex=True)
+    for ax, m1 in zip(axes, M1):
+        sel = [r for r in rows if r["m1"] == m1]
+        for key, label, color in series:
+            if key in sel[0]:
+                ax.plot([r["m2"] for r in sel], [r[key] for r in sel], marker=".", color=color,
+                        label=label)
+        ax.set_ylabel("ms")
+        ax.set_title(f"m1 = {m1} rows on level 1", fontsize=9)
+        ax.grid(alpha=0.3)
+    legend_outside(axes[0])
+    axes[-1].set_xlabel("m2 (rows on level 2), n = 60 variables")
+    fig.tight_layout()
+    return save(fig, path, plt)
 
 
 if __name__ == "__main__":

@@ -10,15 +10,15 @@ and ``push_recovery.py`` (section 5.4). Nothing here solves anything:
 * :func:`contact_corners`: the corners of the contact patches (feet, left hand), as
   offsets in their frames;
 * :func:`support_box`: the medial/lateral extent of the feet (the CoM task of level 3);
-* :class:`TickLog`: per-tick timings, iterations and KKT norms, and their summary;
+* :class:`TickLog`: per-tick timings, iterations and KKT norms (levels stopped at the
+  iteration cap kept apart), and their summary; :func:`kkt_sentence` says it in words;
 * plots: :func:`plot_solver_ticks` (paper Figs. 3 and 4), :func:`plot_levels` (Fig. 6),
-  :func:`plot_postures` (stick figures, Fig. 2).
+  :func:`plot_postures` (the robot's links and joints, back and side views, Fig. 2);
+  the command line, JSON and figure helpers come from ``common.py``.
 """
 
 from __future__ import annotations
 
-import json
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +27,8 @@ from typing import Sequence
 import numpy as np
 import pinocchio as pin
 
+from common import (SOLVER_COLORS, legend_outside, level_color, pyplot, save,  # noqa: F401
+                    write_json)
 from hlsp_model.robot import Robot, RobotModelNotFoundError, sample_humanoid, talos
 from solver import Level, Result, solve
 
@@ -201,13 +203,22 @@ def pose_error(hum: Humanoid, q: np.ndarray, frame: str, target: pin.SE3) -> tup
 # ---------------------------------------------------------------------- per-tick log
 @dataclass
 class TickLog:
-    """Per control tick: wall times (s), NIPM iterations, KKT norms, per-level data."""
+    """Per control tick: wall times (s), NIPM iterations, KKT norms, per-level data.
+
+    ``kkt_max`` is the largest projected KKT norm over the levels that iterated *and
+    converged*; a level stopped at the iteration cap goes to ``capped`` instead, as
+    ``(level, kkt_norm)``: its KKT norm is that of its last interior-point iterate, whose
+    multipliers may have grown without bound (seen: 1.8e+19), and measures nothing of the
+    answer of the levels above it.
+    """
 
     step: list = field(default_factory=list)
     eval: list = field(default_factory=list)
     solve: list = field(default_factory=list)
     iterations: list = field(default_factory=list)
     kkt_max: list = field(default_factory=list)
+    kkt_level: list = field(default_factory=list)  # the level of kkt_max (-1: none iterated)
+    capped: list = field(default_factory=list)    # per tick: [(level, kkt_norm)] at the cap
     level_iterations: list = field(default_factory=list)
     level_time: list = field(default_factory=list)
     level_remaining: list = field(default_factory=list)
@@ -227,7 +238,13 @@ class TickLog:
         self.eval.append(eval_time)
         self.solve.append(solve_time)
         self.iterations.append(res.iterations)
-        self.kkt_max.append(max((lr.kkt_norm for lr in res.levels if lr.iterations), default=0.0))
+        ok = [(lr.kkt_norm, k) for k, lr in enumerate(res.levels)
+              if lr.iterations and lr.status != "max_iter"]
+        kkt, level = max(ok, default=(0.0, -1))
+        self.kkt_max.append(kkt)
+        self.kkt_level.append(level)
+        self.capped.append([(k, float(lr.kkt_norm)) for k, lr in enumerate(res.levels)
+                            if lr.status == "max_iter"])
         self.level_iterations.append([lr.iterations for lr in res.levels])
         self.level_time.append([lr.time for lr in res.levels])
         self.level_remaining.append([lr.n_remaining for lr in res.levels])
@@ -254,8 +271,11 @@ class TickLog:
         self.retimed = out
         return out
 
-    def summary(self) -> dict:
-        """Medians and maxima in ms (the JSON keys of the issue)."""
+    def summary(self, names: Sequence[str] | None = None) -> dict:
+        """Medians and maxima in ms (the JSON keys of the issue).
+
+        ``names``: level names (level 0 first) for ``capped_levels``.
+        """
         ms = lambda xs: 1e3 * np.asarray(xs)  # noqa: E731
         it = np.asarray(self.iterations)
         lt = ms(self.level_time)
@@ -274,13 +294,31 @@ class TickLog:
             "median_ms_per_iteration": (float(np.median(ms(self.solve)[it > 0] / it[it > 0]))
                                         if np.any(it > 0) else float("nan")),
             "ticks_without_iterations": int(np.sum(it == 0)),
+            # over the levels that converged; capped levels below
             "max_kkt_norm": float(np.max(self.kkt_max)),
+            "max_kkt_norm_tick": int(np.argmax(self.kkt_max)),
+            "max_kkt_norm_level": int(self.kkt_level[int(np.argmax(self.kkt_max))]),
             "ticks_at_iteration_cap": int(sum(s != "solved" for s in self.status)),
+            **self._capped_summary(names),
             "median_level_ms": [float(x) for x in np.median(lt, axis=0)],
             "median_level_iterations": [float(x) for x in np.median(li, axis=0)],
             "max_level_iterations": [int(x) for x in li.max(axis=0)],
             **self._retimed_summary(),
         }
+
+    def _capped_summary(self, names: Sequence[str] | None) -> dict:
+        """Levels stopped at the iteration cap: ticks, count per level, their KKT norms."""
+        per_level: dict[int, int] = {}
+        kkts = []
+        for capped in self.capped:
+            for k, kkt in capped:
+                per_level[k] = per_level.get(k, 0) + 1
+                kkts.append(kkt)
+        return {"capped_ticks": [t for t, c in enumerate(self.capped) if c],
+                "capped_level_counts": {int(k): n for k, n in sorted(per_level.items())},
+                "capped_levels": {(names[k] if names and k < len(names) else f"level {k}"): n
+                                  for k, n in sorted(per_level.items())},
+                "capped_max_kkt_norm": float(max(kkts)) if kkts else None}
 
     def _retimed_summary(self) -> dict:
         if self.retimed is None or not np.isfinite(self.retimed).any():
@@ -303,6 +341,29 @@ def best_of(fn, repeat: int = 5) -> float:
         fn()
         best = min(best, time.perf_counter() - t)
     return best
+
+
+def kkt_sentence(summary: dict, names: Sequence[str], cap: int = 20) -> str:
+    """The KKT norms of a run in words: converged levels, then the levels at the cap.
+
+    ``names``: level names as in the solved HLSP (level 0 first).
+    """
+    text = f"max KKT norm {summary['max_kkt_norm']:.1e} over the levels that converged"
+    level = summary.get("max_kkt_norm_level", -1)
+    if level >= 0:
+        text += (f" (tick {summary['max_kkt_norm_tick']}, "
+                 f"{names[level] if level < len(names) else f'level {level}'})")
+    counts = summary.get("capped_level_counts") or {}
+    if not counts:
+        return text + "; no level stopped at the iteration cap"
+    ticks = summary["ticks_at_iteration_cap"]
+    which = ", ".join(f"{names[k] if k < len(names) else f'level {k}'} in {n}"
+                      for k, n in counts.items())
+    return (text + f"; a level stopped at the cap of {cap} Newton iterations in {ticks} "
+            f"tick{'s' if ticks != 1 else ''} ({which}): it keeps the optima of the levels "
+            f"above, and its KKT norm, up to {summary['capped_max_kkt_norm']:.1e}, is that of "
+            f"its last interior-point iterate (multipliers growing without bound), not an "
+            f"error of the answer")
 
 
 def inactive_counts(levels: Sequence[Level], res: Result) -> list[int]:
@@ -356,28 +417,6 @@ def level_objectives(levels: Sequence[Level], x: np.ndarray) -> np.ndarray:
     return out
 
 
-def json_ready(obj):
-    """numpy scalars and arrays to plain Python, for ``json.dumps``."""
-    if isinstance(obj, dict):
-        return {k: json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_ready(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return json_ready(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
-
-
-def write_json(path: str | os.PathLike, data: dict) -> Path:
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(json_ready(data), indent=1))
-    return out
-
-
 def print_levels(names: Sequence[str], summary: dict, residuals: Sequence[float] | None = None,
                  residual_label: str = "final residual") -> None:
     """Per level: median time, median/max NIPM iterations (and a residual column)."""
@@ -394,47 +433,50 @@ def print_levels(names: Sequence[str], summary: dict, residuals: Sequence[float]
 
 
 # ---------------------------------------------------------------------- plots
-def pyplot():
-    """matplotlib.pyplot with the Agg backend, or None (with a message) when missing."""
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print("matplotlib not installed (pip install -e '.[plot]'): no figures")
-        return None
-    return plt
-
-
 def plot_solver_ticks(path: Path, log: TickLog, title: str, budget_ms: float | None = None,
                       marks: Sequence[tuple[int, str]] = ()) -> Path | None:
-    """Paper Figs. 3/4: per tick the times, NIPM iterations, time per iteration, max KKT norm."""
+    """Paper Figs. 3/4: per tick the times, NIPM iterations, time per iteration, max KKT norm.
+
+    The KKT panel shows the levels that converged; ticks where a level stopped at the
+    iteration cap are marked on it (their KKT norms are those of a stalled iterate).
+    """
     plt = pyplot()
     if plt is None:
         return None
+    c = SOLVER_COLORS
     t = np.arange(len(log.step))
     it = np.asarray(log.iterations)
-    fig, ax = plt.subplots(4, 1, figsize=(7, 8), sharex=True)
-    ax[0].plot(t, 1e3 * np.asarray(log.step), lw=0.8, label="step (eval + solve)")
-    ax[0].plot(t, 1e3 * np.asarray(log.solve), lw=0.8, label="NIPM solve")
-    ax[0].plot(t, 1e3 * np.asarray(log.eval), lw=0.8, label="evaluation")
+    fig, ax = plt.subplots(4, 1, figsize=(8.5, 8), sharex=True)
+    ax[0].plot(t, 1e3 * np.asarray(log.step), lw=0.8, color=c["nipm_step"],
+               label="step (evaluation + solve)")
+    ax[0].plot(t, 1e3 * np.asarray(log.solve), lw=0.8, color=c["nipm"], label="NIPM solve")
+    ax[0].plot(t, 1e3 * np.asarray(log.eval), lw=0.8, color=c["eval"], label="evaluation")
     if log.retimed is not None and np.isfinite(log.retimed).any():
         ok = np.isfinite(log.retimed)
-        ax[0].plot(t[ok], 1e3 * log.retimed[ok], lw=0.8, label="NIPM solve, best of 5")
+        ax[0].plot(t[ok], 1e3 * log.retimed[ok], lw=0.8, color=c["retimed"],
+                   label="NIPM solve, best of 5")
     if budget_ms is not None:
         ax[0].axhline(budget_ms, color="k", ls="--", lw=0.8, label=f"budget {budget_ms:g} ms")
     ax[0].set_ylabel("time (ms)")
     ax[0].set_yscale("log")
-    ax[0].legend(fontsize=7, ncol=2)
-    ax[1].plot(t, it, lw=0.8, color="C3")
-    ax[1].set_ylabel("NIPM iterations")
+    legend_outside(ax[0])
+    ax[1].plot(t, it, lw=0.8, color=c["nipm"])
+    ax[1].set_ylabel("NIPM iterations\nper tick")
     # only ticks that iterated: a warm-started tick may need no Newton iteration
     ax[2].plot(t[it > 0], 1e3 * np.asarray(log.solve)[it > 0] / it[it > 0], ".", ms=3,
-               color="C4")
-    ax[2].set_ylabel("ms / iteration")
-    ax[3].semilogy(t, np.maximum(np.asarray(log.kkt_max), 1e-18), lw=0.8, color="C5")
+               color=c["nipm"])
+    ax[2].set_ylabel("ms per iteration\n(ticks that iterated)")
+    ax[3].semilogy(t, np.maximum(np.asarray(log.kkt_max), 1e-18), lw=0.8, color=c["nipm"],
+                   label="levels that converged")
+    capped = [k for k, cl in enumerate(log.capped) if cl]
+    if capped:
+        top = max(float(np.max(log.kkt_max)), 1e-18) * 10
+        ax[3].plot(capped, np.full(len(capped), top), "x", color="C3", ms=5,
+                   label=f"a level at the iteration cap ({len(capped)} "
+                         f"tick{'s' if len(capped) != 1 else ''}; KKT of a stalled iterate)")
     ax[3].set_ylabel("max KKT norm")
     ax[3].set_xlabel("control tick")
+    legend_outside(ax[3])
     for a in ax:
         a.grid(alpha=0.3)
         for tick, label in marks:
@@ -443,92 +485,115 @@ def plot_solver_ticks(path: Path, log: TickLog, title: str, budget_ms: float | N
         ax[0].annotate(label, (tick, ax[0].get_ylim()[1]), fontsize=7, va="top", ha="left")
     ax[0].set_title(title, fontsize=9)
     fig.tight_layout()
-    return _save(fig, path, plt)
+    return save(fig, path, plt)
 
 
 def plot_levels(path: Path, log: TickLog, names: Sequence[str], title: str) -> Path | None:
-    """Paper Fig. 6: per level, NIPM iterations, remaining variables n_r, inactive rows."""
+    """Paper Fig. 6: per level, NIPM iterations, remaining variables n_r, inactive rows.
+
+    One colour per level (:func:`common.level_color`), the same in every panel.
+    """
     plt = pyplot()
     if plt is None:
         return None
     li = np.asarray(log.level_iterations)
     nr = np.asarray(log.level_remaining)
     rows = 3 if log.level_inactive else 2
-    fig, ax = plt.subplots(rows, 1, figsize=(7, 2.2 * rows + 0.6), sharex=True)
+    fig, ax = plt.subplots(rows, 1, figsize=(8.5, 2.2 * rows + 0.6), sharex=True)
     t = np.arange(li.shape[0])
     for k, name in enumerate(names):
-        ax[0].plot(t, li[:, k], lw=0.8, label=f"{k}: {name}")
-        ax[1].plot(t, nr[:, k], lw=0.8)
+        color = level_color(k)
+        ax[0].plot(t, li[:, k], lw=0.8, color=color, label=f"{k}: {name}")
+        ax[1].plot(t, nr[:, k], lw=0.8, color=color)
         if log.level_inactive:
-            ax[2].plot(t, np.asarray(log.level_inactive)[:, k], lw=0.8)
-    ax[0].set_ylabel("iterations")
-    ax[0].legend(fontsize=6, ncol=3)
-    ax[1].set_ylabel("remaining variables n_r")
+            ax[2].plot(t, np.asarray(log.level_inactive)[:, k], lw=0.8, color=color)
+    ax[0].set_ylabel("Newton iterations")
+    legend_outside(ax[0], title="level")
+    ax[1].set_ylabel("remaining\nvariables n_r")
     if log.level_inactive:
-        ax[2].set_ylabel("inactive rows m_inact")
+        ax[2].set_ylabel("inactive rows\nm_inact")
     ax[-1].set_xlabel("control tick")
     for a in ax:
         a.grid(alpha=0.3)
     ax[0].set_title(title, fontsize=9)
     fig.tight_layout()
-    return _save(fig, path, plt)
+    return save(fig, path, plt)
 
 
-def _segments(hum: Humanoid, q: np.ndarray) -> list[np.ndarray]:
-    """Stick-figure segments: parent joint -> joint, and joint -> hand and sole frames."""
+def skeleton(hum: Humanoid, q: np.ndarray) -> tuple[list[np.ndarray], np.ndarray, dict]:
+    """The robot at ``q`` as links, joints and end frames (world positions, m).
+
+    Returns ``(links, joints, ends)``: segments parent joint -> joint and joint -> hand,
+    sole and torso frames; the positions of the actuated joints (one row each; joints
+    sharing an origin, such as a hip's three, share a row); ``ends[frame]``, the
+    positions of the hand and sole frames.
+    """
     model, data = hum.model, hum.data
     pin.framesForwardKinematics(model, data, q)
-    segs = []
+    links = []
     for i in range(2, model.njoints):
-        segs.append(np.array([data.oMi[model.parents[i]].translation, data.oMi[i].translation]))
+        links.append(np.array([data.oMi[model.parents[i]].translation, data.oMi[i].translation]))
+    ends = {}
     for frame in (hum.left_foot, hum.right_foot, hum.left_hand, hum.right_hand, hum.torso):
         fid = model.getFrameId(frame)
-        segs.append(np.array([data.oMi[model.frames[fid].parentJoint].translation,
-                              data.oMf[fid].translation]))
-    return segs
+        p = data.oMf[fid].translation.copy()
+        links.append(np.array([data.oMi[model.frames[fid].parentJoint].translation, p]))
+        ends[frame] = p
+    joints = np.array([data.oMi[i].translation for i in range(1, model.njoints)])
+    joints = np.unique(np.round(joints, 6), axis=0)
+    return links, joints, ends
 
 
 def plot_postures(path: Path, hum: Humanoid, q_start: np.ndarray, q_end: np.ndarray,
                   title: str, goal: np.ndarray | None = None,
                   extra: dict[str, np.ndarray] | None = None) -> Path | None:
-    """Stick figures of the start (grey) and final (blue) posture, back and side views.
+    """The robot at the start (grey) and at the end (blue), seen from behind and the side.
 
-    ``goal``: the right-hand target (red star); ``extra``: labelled points to mark.
+    Links as lines, joints as dots, hands as squares (left filled, right open), soles as
+    thick lines on the ground; ``goal``: the right-hand target (red star); ``extra``:
+    labelled points to mark.
     """
     plt = pyplot()
     if plt is None:
         return None
-    fig, axes = plt.subplots(1, 2, figsize=(8, 4.6))
-    views = [("back view (from -x): its right on the right", 1, "y (m)"),
-             ("side view (from -y)", 0, "x (m)")]
-    for ax, (name, h_axis, xlabel) in zip(axes, views):
-        for q, color, lw, label in ((q_start, "0.7", 1.0, "start"), (q_end, "C0", 1.6, "final")):
-            for k, s in enumerate(_segments(hum, q)):
-                ax.plot(s[:, h_axis], s[:, 2], color=color, lw=lw, label=label if k == 0 else None)
-            for frame, marker in ((hum.left_hand, "s"), (hum.right_hand, "o")):
-                p = hum.placement(q, frame).translation
-                ax.plot(p[h_axis], p[2], marker, color=color, ms=4)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 5.2), gridspec_kw={"width_ratios": [1.25, 1]})
+    views = [("back view (from -x): its right hand on the right", 1, "y (m)"),
+             ("side view (from -y): its front on the right", 0, "x (m)")]
+    styles = ((q_start, "0.65", 1.0, 3, "start"), (q_end, SOLVER_COLORS["nipm"], 1.8, 4, "final"))
+    for ax, (name, h, xlabel) in zip(axes, views):
+        for q, color, lw, ms, label in styles:
+            links, joints, ends = skeleton(hum, q)
+            for k, seg in enumerate(links):
+                ax.plot(seg[:, h], seg[:, 2], color=color, lw=lw, solid_capstyle="round",
+                        label=f"{label} posture (links)" if k == 0 else None)
+            ax.plot(joints[:, h], joints[:, 2], "o", ms=ms,
+                    mfc="white" if label == "start" else color, mec=color, mew=0.8, ls="none",
+                    label=f"{label}: joints")
+            for frame, mfc, what in ((hum.left_hand, color, "left hand"),
+                                     (hum.right_hand, "white", "right hand")):
+                p = ends[frame]
+                ax.plot(p[h], p[2], "s", ms=ms + 2, mfc=mfc, mec=color, mew=1.0,
+                        label=f"{label}: {what}" if label == "final" else None)
+            half = hum.sole_half[1 if h == 1 else 0]
+            for frame in (hum.left_foot, hum.right_foot):
+                p = ends[frame]
+                ax.plot([p[h] - half, p[h] + half], [p[2], p[2]], color=color, lw=3,
+                        solid_capstyle="butt")
         if goal is not None:
-            ax.plot(goal[h_axis], goal[2], "*", color="C3", ms=11, label="right-hand target")
-        for label, p in (extra or {}).items():
-            ax.plot(p[h_axis], p[2], "x", ms=7, label=label)
+            ax.plot(goal[h], goal[2], "*", color="#d62728", ms=12, label="right-hand target")
+        for k, (label, p) in enumerate((extra or {}).items()):
+            ax.plot(p[h], p[2], "x", ms=7, color=level_color(k + 3), label=label)
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_aspect("equal")
         ax.set_xlabel(xlabel)
         ax.set_ylabel("z (m)")
-        ax.set_title(name, fontsize=9)
+        ax.set_title(name, fontsize=8)
         ax.grid(alpha=0.3)
-        if h_axis == 1:
+        if h == 1:
             ax.invert_xaxis()  # seen from behind: y grows to the left
-    axes[0].legend(fontsize=7, loc="lower left")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=7, frameon=False,
+               bbox_to_anchor=(0.5, -0.01))
     fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    return _save(fig, path, plt)
-
-
-def _save(fig, path: Path, plt) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    return save(fig, path, plt)

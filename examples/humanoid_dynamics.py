@@ -53,7 +53,7 @@ remaining variables n_r and inactive rows m_inact) and the final posture.
 
     python examples/humanoid_dynamics.py [--steps 800] [--stretch-start 100]
         [--trust-radius 0.5] [--hand-damping 0.05] [--json out/humanoid_dynamics.json]
-        [--out out] [--no-plot] [--robot talos|sample]
+        [--out out] [--no-plot] [--cold] [--robot talos|sample] [--no-codegen]
 """
 
 from __future__ import annotations
@@ -62,7 +62,6 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
@@ -78,9 +77,10 @@ sys.path.insert(0, str(HERE))
 
 import hlsp_model as hm  # noqa: E402
 from hlsp_model.robot import frame_pose_task, regularisation_task  # noqa: E402
-from humanoid_common import (Humanoid, TickLog, contact_corners, load_humanoid,  # noqa: E402
-                             plot_levels, plot_postures, plot_solver_ticks, pose_error,
-                             print_levels, right_hand_goal, support_box, write_json)
+from common import json_path, parser, write_json  # noqa: E402
+from humanoid_common import (Humanoid, TickLog, contact_corners, kkt_sentence,  # noqa: E402
+                             load_humanoid, plot_levels, plot_postures, plot_solver_ticks,
+                             pose_error, print_levels, right_hand_goal, support_box)
 from solver import Level, Options, single_blas_thread, solve  # noqa: E402
 from solver.sequential import Controller, TrustRegion, with_trust_region  # noqa: E402
 
@@ -343,8 +343,7 @@ def contact_errors(hum: Humanoid, q: np.ndarray, targets: dict) -> tuple[float, 
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=800, help="control ticks (default 800)")
+    ap = parser(__doc__, "humanoid_dynamics", steps=800)
     ap.add_argument("--stretch-start", type=int, default=100,
                     help="tick at which the right hand starts reaching")
     ap.add_argument("--dt", type=float, default=0.01, help="control period (s)")
@@ -357,15 +356,10 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="auto", choices=["auto", "nf", "ls"])
     ap.add_argument("--no-polish", action="store_true",
                     help="the paper's IPM without the active-set refinement")
-    ap.add_argument("--cold", action="store_true",
-                    help="no warm start: every HLSP starts from scratch (the paper's setting)")
     ap.add_argument("--no-retime", action="store_true",
                     help="skip re-timing every other tick's HLSP offline (best of 5)")
     ap.add_argument("--robot", default="talos", choices=["talos", "sample"])
-    ap.add_argument("--no-codegen", action="store_true")
-    ap.add_argument("--json", default="out/humanoid_dynamics.json")
-    ap.add_argument("--out", default="out", help="folder for the PNGs")
-    ap.add_argument("--no-plot", action="store_true")
+    ap.add_argument("--no-codegen", action="store_true", help="CasADi SX virtual machine, no C")
     args = ap.parse_args(argv)
 
     hum = load_humanoid(args.robot)
@@ -385,8 +379,8 @@ def main(argv=None) -> int:
                            retime_every=0 if args.no_retime else 2)
     log, q, goal = run["log"], run["q"], run["goal"]
 
-    s = log.summary()
     names = wb.level_names
+    s = log.summary(names)
     n_vars = prob.nx
     print(f"\n{args.steps} ticks of {cfg.dt * 1e3:g} ms, {n_vars} unknowns ({wb.nv} velocities, "
           f"{wb.nf} forces), trust radius {cfg.trust_radius}; the right hand reaches from "
@@ -405,9 +399,8 @@ def main(argv=None) -> int:
               f"{'met' if s['retimed_median_step_ms'] <= BUDGET_MS else 'NOT met'})")
     print(f"  NIPM iterations per tick: median {s['median_iterations']:.0f}, max "
           f"{s['max_iterations']}; {s['ticks_without_iterations']} ticks solved without a Newton "
-          f"iteration; {s['median_ms_per_iteration']:.3f} ms per iteration where it iterated; max "
-          f"KKT norm {s['max_kkt_norm']:.1e}; ticks at the iteration cap: "
-          f"{s['ticks_at_iteration_cap']}")
+          f"iteration; {s['median_ms_per_iteration']:.3f} ms per iteration where it iterated")
+    print(f"  {kkt_sentence(s, names, wb.ctrl.options.max_iter)}")
     lvl_f = np.sqrt(np.asarray(log.level_f))
     print("per level (residual: largest over all ticks of the solved HLSP):")
     print_levels(names, s, list(lvl_f.max(axis=0)), "max residual")
@@ -431,7 +424,9 @@ def main(argv=None) -> int:
         **{k: s[k] for k in ("median_step_ms", "max_step_ms", "p95_step_ms", "median_eval_ms",
                              "max_eval_ms", "median_solve_ms", "max_solve_ms",
                              "median_iterations", "max_iterations", "median_ms_per_iteration",
-                             "max_kkt_norm", "ticks_at_iteration_cap", "ticks_without_iterations")},
+                             "max_kkt_norm", "max_kkt_norm_tick", "max_kkt_norm_level",
+                             "ticks_at_iteration_cap", "ticks_without_iterations",
+                             "capped_levels", "capped_max_kkt_norm", "capped_ticks")},
         "median_pinocchio_ms": 1e3 * float(np.median(run["t_pin"])),
         **{k: s[k] for k in ("retimed_ticks", "retimed_median_solve_ms", "retimed_median_step_ms",
                              "retimed_max_step_ms") if k in s},
@@ -449,7 +444,7 @@ def main(argv=None) -> int:
         "right_hand_distance_final_m": float(run["hand_dist"][-1]),
         "per_tick": {"step_ms": 1e3 * np.asarray(log.step), "iterations": log.iterations},
     }
-    print(f"wrote {write_json(args.json, data)}")
+    print(f"wrote {write_json(json_path(args), data)}")
     if not args.no_plot:
         out = Path(args.out)
         marks = [(args.stretch_start, "stretch")]

@@ -19,7 +19,8 @@ iterations, time per iteration and KKT norm; stick figures of the start and fina
 postures.
 
     python examples/humanoid_stretch.py [--steps 300] [--trust-radius 0.05]
-        [--json out/humanoid_stretch.json] [--out out] [--no-plot] [--robot talos|sample]
+        [--cold] [--json out/humanoid_stretch.json] [--out out] [--no-plot]
+        [--robot talos|sample] [--no-codegen]
 
 The first run compiles the C code of the hierarchy (a few seconds, cached in
 ~/.cache/hlsp_model); later runs load it.
@@ -31,7 +32,6 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -44,8 +44,10 @@ sys.path.insert(0, str(HERE))
 
 import hlsp_model as hm  # noqa: E402
 from hlsp_model.robot import frame_pose_task, frame_position_task  # noqa: E402
-from humanoid_common import (TickLog, load_humanoid, plot_postures, plot_solver_ticks,  # noqa: E402
-                             pose_error, print_levels, right_hand_goal, support_box, write_json)
+from common import json_path, parser, write_json  # noqa: E402
+from humanoid_common import (TickLog, kkt_sentence, load_humanoid, plot_postures,  # noqa: E402
+                             plot_solver_ticks, pose_error, print_levels, right_hand_goal,
+                             support_box)
 from solver import Options, single_blas_thread  # noqa: E402
 from solver.sequential import TrustRegion, level_objectives_at_zero, with_trust_region  # noqa: E402
 
@@ -73,23 +75,17 @@ def build(hum, codegen: bool | str = True) -> tuple[hm.CompiledHierarchy, dict]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=300, help="control ticks (default 300)")
+    ap = parser(__doc__, "humanoid_stretch", steps=300)
     ap.add_argument("--trust-radius", type=float, default=0.02,
                     help="largest trust radius (rad, m per tick); S-HLSP adapts the radius "
                          "below it (default 0.02: the feet drift by O(radius^2) per tick)")
     ap.add_argument("--method", default="auto", choices=["auto", "nf", "ls"])
     ap.add_argument("--no-polish", action="store_true",
                     help="the paper's IPM without the active-set refinement")
-    ap.add_argument("--cold", action="store_true",
-                    help="no warm start: every HLSP starts from scratch (the paper's setting)")
     ap.add_argument("--no-retime", action="store_true",
                     help="skip re-timing every tick's HLSP offline (best of 5)")
     ap.add_argument("--robot", default="talos", choices=["talos", "sample"])
     ap.add_argument("--no-codegen", action="store_true", help="CasADi SX virtual machine, no C")
-    ap.add_argument("--json", default="out/humanoid_stretch.json")
-    ap.add_argument("--out", default="out", help="folder for the PNGs")
-    ap.add_argument("--no-plot", action="store_true")
     args = ap.parse_args(argv)
 
     hum = load_humanoid(args.robot)
@@ -144,7 +140,7 @@ def main(argv=None) -> int:
     conv = prob.solve(u, {"q_now": u}, max_iter=200, trust_radius=args.trust_radius)
     conv_dist = np.linalg.norm(hum.placement(conv.u, hum.right_hand).translation - goal)
 
-    s = log.summary()
+    s = log.summary(names)
     print(f"\n{args.steps} ticks, trust radius <= {args.trust_radius} ({radius[-1]:.3g} at the end); "
           f"one S-HLSP step per tick, NIPM method {args.method!r}, refinement "
           f"{'off' if args.no_polish else 'on'}, "
@@ -162,9 +158,8 @@ def main(argv=None) -> int:
               f"{'met' if s['retimed_median_step_ms'] <= BUDGET_MS else 'NOT met'})")
     print(f"  NIPM iterations per tick: median {s['median_iterations']:.0f}, max "
           f"{s['max_iterations']}; {s['ticks_without_iterations']} ticks solved without a Newton "
-          f"iteration; {s['median_ms_per_iteration']:.3f} ms per iteration where it iterated; "
-          f"max KKT norm {s['max_kkt_norm']:.1e}; ticks at the iteration cap: "
-          f"{s['ticks_at_iteration_cap']}")
+          f"iteration; {s['median_ms_per_iteration']:.3f} ms per iteration where it iterated")
+    print(f"  {kkt_sentence(s, names, options.max_iter)}")
     print("per level (solve time includes the active-set update after the level):")
     print_levels(names, s, [0.0] + list(final_res.values()), "final residual")
     print(f"feet and left hand (pinocchio, after every tick): position error median "
@@ -181,7 +176,9 @@ def main(argv=None) -> int:
         **{k: s[k] for k in ("median_step_ms", "max_step_ms", "p95_step_ms", "median_eval_ms",
                              "max_eval_ms", "median_solve_ms", "max_solve_ms",
                              "median_iterations", "max_iterations", "median_ms_per_iteration",
-                             "max_kkt_norm", "ticks_at_iteration_cap", "ticks_without_iterations")},
+                             "max_kkt_norm", "max_kkt_norm_tick", "max_kkt_norm_level",
+                             "ticks_at_iteration_cap", "ticks_without_iterations",
+                             "capped_levels", "capped_max_kkt_norm", "capped_ticks")},
         "budget_ms": BUDGET_MS, "budget_met": s["median_step_ms"] <= BUDGET_MS,
         **{k: s[k] for k in ("retimed_ticks", "retimed_median_solve_ms", "retimed_median_step_ms",
                              "retimed_max_step_ms") if k in s},
@@ -199,7 +196,7 @@ def main(argv=None) -> int:
         "per_tick": {"step_ms": 1e3 * np.asarray(log.step), "iterations": log.iterations,
                      "eval_ms": 1e3 * np.asarray(log.eval), "solve_ms": 1e3 * np.asarray(log.solve)},
     }
-    print(f"wrote {write_json(args.json, data)}")
+    print(f"wrote {write_json(json_path(args), data)}")
     if not args.no_plot:
         out = Path(args.out)
         for p in (plot_solver_ticks(out / "humanoid_stretch_ticks.png", log,

@@ -31,7 +31,10 @@ contact residuals), writes JSON and a PNG like the paper's Fig. 8.
 
     python examples/push_recovery.py [--steps 600] [--push-tick 400] [--push-force 400]
         [--push-ticks 10] [--no-peer] [--no-paper] [--cold] [--json out/push_recovery.json]
-        [--out out] [--no-plot]
+        [--out out] [--no-plot] [--robot talos|sample] [--no-codegen]
+
+The scenario is set up for Talos (example-robot-data): on pinocchio's sample humanoid
+the same push makes the feet slip, and the script says so and exits with status 1.
 """
 
 from __future__ import annotations
@@ -40,7 +43,6 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import argparse  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -53,8 +55,10 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 import peers  # noqa: E402
-from humanoid_common import (TickLog, best_of, level_objectives, load_humanoid,  # noqa: E402
-                             plot_levels, print_levels, pyplot, write_json)
+from common import (SOLVER_COLORS, daqp_label, json_path, legend_outside, parser,  # noqa: E402
+                    peer_versions, pyplot, save, write_json)
+from humanoid_common import (TickLog, best_of, kkt_sentence, level_objectives,  # noqa: E402
+                             load_humanoid, plot_levels, print_levels)
 from humanoid_dynamics import BUDGET_MS, DynamicsConfig, WholeBodyController, contact_errors  # noqa: E402
 from solver import Options, single_blas_thread, solve  # noqa: E402
 
@@ -65,8 +69,7 @@ def smoothstep(x: float) -> float:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=600, help="control ticks (default 600)")
+    ap = parser(__doc__, "push_recovery", steps=600)
     ap.add_argument("--push-tick", type=int, default=400)
     ap.add_argument("--push-ticks", type=int, default=10, help="duration of the push (ticks)")
     ap.add_argument("--push-force", type=float, default=400.0, help="N, forward (from behind)")
@@ -78,17 +81,12 @@ def main(argv=None) -> int:
     ap.add_argument("--no-peer", action="store_true", help="skip DAQP's hierarchical mode")
     ap.add_argument("--no-paper", action="store_true",
                     help="skip re-solving every HLSP with the paper's configuration")
-    ap.add_argument("--cold", action="store_true",
-                    help="the robot's NIPM starts every HLSP from scratch (no warm start)")
     ap.add_argument("--no-polish", action="store_true",
                     help="the paper's IPM without the active-set refinement")
     ap.add_argument("--tol", type=float, default=1e-10,
                     help="NIPM's KKT tolerance (complementarity: 1e-3 of it); default as solver.Options")
     ap.add_argument("--robot", default="talos", choices=["talos", "sample"])
-    ap.add_argument("--no-codegen", action="store_true")
-    ap.add_argument("--json", default="out/push_recovery.json")
-    ap.add_argument("--out", default="out", help="folder for the PNGs")
-    ap.add_argument("--no-plot", action="store_true")
+    ap.add_argument("--no-codegen", action="store_true", help="CasADi SX virtual machine, no C")
     args = ap.parse_args(argv)
 
     hum = load_humanoid(args.robot)
@@ -186,8 +184,8 @@ def main(argv=None) -> int:
 
         retimed = retime(kept, window, n, wb.ctrl.options, with_peer)
 
-    s = log.summary()
     names = wb.level_names
+    s = log.summary(names)
     it = np.asarray(log.iterations, float)
     solve_t = np.asarray(log.solve)
     window = slice(window.start, window.stop)
@@ -211,6 +209,7 @@ def main(argv=None) -> int:
           f"the machine's noise): NIPM solve median {retimed['nipm_median_ms']:.2f} ms over "
           f"{retimed['n_ordinary']} ordinary ticks, max {retimed['nipm_push_max_ms']:.2f} ms in "
           f"the push window: ratio {retimed['nipm_push_over_median']:.2f}")
+    print(f"  {kkt_sentence(s, names, wb.ctrl.options.max_iter)}")
     print_levels(names, s, list(lvl_f.max(axis=0)), "max residual")
     print(f"feet and left hand (pinocchio, every tick): worst position error "
           f"{1e3 * contact_err[:, 0].max():.3e} mm, orientation {contact_err[:, 1].max():.2e} rad; "
@@ -226,7 +225,9 @@ def main(argv=None) -> int:
         **{k: s[k] for k in ("median_step_ms", "max_step_ms", "p95_step_ms", "median_eval_ms",
                              "median_solve_ms", "max_solve_ms", "median_iterations",
                              "max_iterations", "median_ms_per_iteration", "max_kkt_norm",
-                             "ticks_at_iteration_cap")},
+                             "max_kkt_norm_tick", "max_kkt_norm_level", "ticks_at_iteration_cap",
+                             "capped_levels", "capped_max_kkt_norm")},
+        "peer_versions": peer_versions(),
         "budget_ms": BUDGET_MS, "budget_met": s["median_step_ms"] <= BUDGET_MS,
         "nipm_max_over_median_iterations": nipm_it_ratio,
         "nipm_max_over_median_time": nipm_t_ratio,
@@ -243,7 +244,8 @@ def main(argv=None) -> int:
         "nipm_retimed_push_max_ms": retimed["nipm_push_max_ms"],
         "nipm_retimed_push_over_median_time": retimed["nipm_push_over_median"],
         "per_tick": {"nipm_iterations": log.iterations, "nipm_solve_ms": 1e3 * solve_t,
-                     "step_ms": 1e3 * np.asarray(log.step)},
+                     "step_ms": 1e3 * np.asarray(log.step),
+                     "contact_position_error_m": contact_err[:, 0], "com_error_m": com_err},
     }
     paper_it_ratio = None
     if paper is not None:
@@ -271,7 +273,7 @@ def main(argv=None) -> int:
         data["per_tick"].update({"paper_nipm_iterations": paper_it, "paper_nipm_ms": 1e3 * paper_wall})
     if with_peer:
         w = watcher_stats(peer_it, peer_wall, window)
-        print(f"DAQP hierarchical (same HLSPs, row-normalised, watching): active-set iterations "
+        print(f"{daqp_label()} (same HLSPs, row-normalised, watching): active-set iterations "
               f"median {w['median_it']:.0f}, max {w['max_it']} (max/median {w['it_ratio']:.2f}; "
               f"push window max {w['window_max_it']}); time per call median "
               f"{w['median_ms']:.3f} ms, max {w['max_ms']:.3f} ms (max/median "
@@ -282,7 +284,8 @@ def main(argv=None) -> int:
               f"ordinary ticks, max {retimed['peer_push_max_ms']:.3f} ms in the push window: ratio "
               f"{retimed['peer_push_over_median']:.2f}")
         data.update({
-            "peer": "daqp hierarchical (row-normalised copy, cold start)",
+            "peer": f"{daqp_label()} (row-normalised copy, cold start)",
+            "daqp_version": peer_versions()["daqp"],
             "peer_max_over_median_iterations": w["it_ratio"],
             "peer_max_over_median_time": w["t_ratio"],
             "peer_median_iterations": w["median_it"], "peer_max_iterations": w["max_it"],
@@ -296,7 +299,7 @@ def main(argv=None) -> int:
             "peer_retimed_push_over_median_time": retimed["peer_push_over_median"],
         })
         data["per_tick"].update({"peer_iterations": peer_it, "peer_ms": 1e3 * peer_wall})
-    print(f"wrote {write_json(args.json, data)}")
+    print(f"wrote {write_json(json_path(args), data)}")
     if not args.no_plot:
         out = Path(args.out)
         for p in (plot_push(out / "push_recovery.png", log, peer_it, peer_wall, paper_it,
@@ -312,7 +315,34 @@ def main(argv=None) -> int:
     else:
         print(f"NIPM's max/median iterations per tick {nipm_it_ratio:.2f}: "
               + ("<= 2" if nipm_it_ratio <= 2.0 else "ABOVE the target of 2"))
-    return 0 if finite and contact_err[:, 0].max() < 1e-3 else 1
+    ok = finite and contact_err[:, 0].max() < CONTACT_TOLERANCE
+    if not ok:
+        print(failure_reason(hum, contact_err, finite, args))
+    return 0 if ok else 1
+
+
+CONTACT_TOLERANCE = 1e-3   # m: the feet and the left hand may move this much at most
+
+
+def failure_reason(hum, contact_err: np.ndarray, finite: bool, args) -> str:
+    """Why the run exits with status 1, in a sentence a reader can act on."""
+    lost = np.flatnonzero(contact_err[:, 0] >= CONTACT_TOLERANCE)
+    what = ("the solution became non-finite" if not finite else
+            f"the feet and the left hand left their placement at tick {int(lost[0])} "
+            f"(the push: ticks {args.push_tick}-{args.push_tick + args.push_ticks - 1}; worst "
+            f"error {1e3 * contact_err[:, 0].max():.3g} mm, this script accepts "
+            f"{1e3 * CONTACT_TOLERANCE:g} mm)")
+    why = (f"level 1 (equations of motion, torque and joint limits, friction pyramids) comes "
+           f"first, so when it cannot be met with the contacts held, the contacts of level 2 "
+           f"give way and the feet slip")
+    if hum.fallback:
+        return (f"exit status 1: {what}. The push scenario is tuned for Talos (90 kg); "
+                f"pinocchio's sample humanoid ({hum.robot.mass:.1f} kg, a synthetic model) cannot "
+                f"take a {args.push_force:g} N push: {why}. Install example-robot-data "
+                f"(pip install -e '.[robots]') to run it on Talos; --push-force 0 runs the "
+                f"sample humanoid without the push.")
+    return (f"exit status 1: {what}: {why}. Push less (--push-force) or for fewer ticks "
+            f"(--push-ticks).")
 
 
 RETIME_REPEAT = 5
@@ -361,43 +391,50 @@ def plot_push(path: Path, log: TickLog, peer_it, peer_wall, paper_it, paper_wall
     plt = pyplot()
     if plt is None:
         return None
+    c = SOLVER_COLORS
     t = np.arange(len(log.step))
-    fig, ax = plt.subplots(4, 1, figsize=(7, 8), sharex=True)
-    ax[0].semilogy(t, 1e3 * np.asarray(log.solve), lw=0.8, color="C0",
-                   label="NIPM-HLSP solve (the robot's)")
-    ax[0].semilogy(t, 1e3 * np.asarray(log.step), lw=0.6, alpha=0.6, color="C1",
-                   label="NIPM step (eval + solve)")
+    start = "cold" if args.cold or args.no_polish else "warm"
+    fig, ax = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
+    ax[0].semilogy(t, 1e3 * np.asarray(log.step), lw=0.8, color=c["nipm_step"],
+                   label="the robot's NIPM: step (evaluation + solve)")
+    ax[0].semilogy(t, 1e3 * np.asarray(log.solve), lw=0.8, color=c["nipm"],
+                   label=f"the robot's NIPM: solve ({start} start)")
     if np.isfinite(paper_wall).any():
-        ax[0].semilogy(t, 1e3 * paper_wall, lw=0.8, color="C2", label="NIPM, paper's configuration")
+        ax[0].semilogy(t, 1e3 * paper_wall, lw=0.8, color=c["paper"],
+                       label="NIPM, paper's configuration (cold, no refinement)")
     if np.isfinite(peer_wall).any():
-        ax[0].semilogy(t, 1e3 * peer_wall, lw=0.8, color="C3", label="DAQP hierarchical")
-    ax[0].set_ylabel("time (ms)")
-    ax[0].legend(fontsize=7)
-    ax[1].plot(t, log.iterations, lw=0.8, color="C0",
-               label=f"NIPM Newton iterations ({'cold' if args.cold or args.no_polish else 'warm'} start)")
+        ax[0].semilogy(t, 1e3 * peer_wall, lw=0.8, color=c["daqp"], label=daqp_label())
+    ax[0].set_ylabel("solve time (ms)")
+    legend_outside(ax[0])
+    ax[1].plot(t, log.iterations, lw=0.8, color=c["nipm"],
+               label=f"the robot's NIPM: Newton iterations ({start} start)")
     if np.isfinite(paper_it).any():
-        ax[1].plot(t, paper_it, lw=0.8, color="C2", label="NIPM, paper's configuration")
+        ax[1].plot(t, paper_it, lw=0.8, color=c["paper"],
+                   label="NIPM, paper's configuration: Newton iterations")
     if np.isfinite(peer_it).any():
-        ax[1].plot(t, peer_it, lw=0.8, color="C3", label="DAQP active-set iterations")
-    ax[1].set_ylabel("iterations")
-    ax[1].legend(fontsize=7)
-    ax[2].semilogy(t, np.maximum(contact_err[:, 0], 1e-16), lw=0.8, label="feet, left hand (m)")
-    ax[2].semilogy(t, np.maximum(com_err, 1e-16), lw=0.8, label="CoM to reference (m)")
+        ax[1].plot(t, peer_it, lw=0.8, color=c["daqp"],
+                   label=f"{daqp_label()}: active-set iterations")
+    ax[1].set_ylabel("iterations per tick")
+    legend_outside(ax[1])
+    ax[2].semilogy(t, np.maximum(contact_err[:, 0], 1e-16), lw=0.8, color="#8c564b",
+                   label="feet and left hand: position error")
+    ax[2].semilogy(t, np.maximum(com_err, 1e-16), lw=0.8, color="#e377c2",
+                   label="CoM: distance to its reference")
     ax[2].set_ylabel("error (m)")
-    ax[2].legend(fontsize=7)
-    ax[3].plot(t, force, lw=0.8, color="C4")
+    legend_outside(ax[2])
+    ax[3].plot(t, force, lw=0.8, color="k", label="push on the torso, forward")
     ax[3].set_ylabel("push (N)")
     ax[3].set_xlabel("control tick")
+    legend_outside(ax[3])
     for a in ax:
         a.grid(alpha=0.3)
-        a.axvspan(args.push_tick, args.push_tick + args.push_ticks, color="C3", alpha=0.1)
-    ax[0].set_title(f"push recovery on {robot}: {args.push_force:g} N from behind at tick "
-                    f"{args.push_tick}", fontsize=9)
+        a.axvspan(args.push_tick, args.push_tick + args.push_ticks, color="0.5", alpha=0.15,
+                  lw=0)
+    ax[0].set_title(f"push recovery on {robot}: {args.push_force:g} N from behind at ticks "
+                    f"{args.push_tick}-{args.push_tick + args.push_ticks - 1} (shaded)",
+                    fontsize=9)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save(fig, path, plt)
 
 
 if __name__ == "__main__":

@@ -12,22 +12,27 @@ The library differentiates the expressions, linearises them at every step, and S
 lexicographic optimum: the height limit holds exactly, the target is approached as
 closely as the limit allows (1 m short), and the posture uses the freedom left.
 
-    python examples/quickstart.py [--json out/quickstart.json] [--out out] [--no-plot]
+    python examples/quickstart.py [--json out/quickstart.json] [--out out] [--no-plot] [--codegen]
 
 Needs only the base install.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
+import sys
 import time
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-import hlsp_model as hm
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+import hlsp_model as hm  # noqa: E402
+from common import (SOLVER_COLORS, json_path, legend_outside, level_color, parser,  # noqa: E402
+                    pyplot, save, write_json)
 
 
 def build(codegen: bool | str = False) -> hm.CompiledHierarchy:
@@ -49,10 +54,7 @@ def arm_points(q: np.ndarray) -> np.ndarray:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--json", default=None, help="write the summary as JSON here")
-    ap.add_argument("--out", default="out", help="folder for the PNG")
-    ap.add_argument("--no-plot", action="store_true")
+    ap = parser(__doc__, "quickstart")
     ap.add_argument("--codegen", action="store_true", help="compile the Jacobians to C")
     args = ap.parse_args(argv)
 
@@ -81,37 +83,54 @@ def main(argv=None) -> None:
 
     summary = {"status": res.status, "iterations": res.iterations, "u": res.u.tolist(),
                "tip": tip.tolist(), "time_s": elapsed,
-               "level_residuals": {lv.name: lv.residual_norm for lv in res.levels}}
-    if args.json:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(summary, indent=1))
-        print(f"wrote {out}")
+               "level_residuals": {lv.name: lv.residual_norm for lv in res.levels},
+               "residuals_per_iteration": [np.sqrt(h.f).tolist() for h in res.history]
+               + [res.residual_norms.tolist()]}
+    print(f"wrote {write_json(json_path(args), summary)}")
     if not args.no_plot:
-        try:
-            import matplotlib
-            matplotlib.use("Agg")
-            import matplotlib.pyplot as plt
-        except ImportError:
-            print("matplotlib not installed (pip install -e '.[plot]'): no figure")
-            return
-        fig, ax = plt.subplots(figsize=(5, 4.5))
-        pts = arm_points(q0)
-        ax.plot(pts[:, 0], pts[:, 1], "o--", color="0.6", label="start")
-        pts = arm_points(res.u)
-        ax.plot(pts[:, 0], pts[:, 1], "o-", lw=3, label="optimum")
-        ax.axhline(1.5, color="r", lw=1, label="height limit (level 2)")
-        ax.plot(1.0, 2.5, "k*", ms=12, label="target (level 3)")
-        ax.set_aspect("equal")
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.legend(fontsize=8, loc="upper right")
-        ax.set_title("planar arm: strict priorities")
-        png = Path(args.out) / "quickstart.png"
-        png.parent.mkdir(parents=True, exist_ok=True)
-        fig.tight_layout()
-        fig.savefig(png, dpi=90)
-        print(f"wrote {png}")
+        png = plot(Path(args.out) / "quickstart.png", q0, res)
+        if png is not None:
+            print(f"wrote {png}")
+
+
+def plot(path: Path, q0: np.ndarray, res) -> Path | None:
+    """The arm at the start and at the optimum; every level's residual per iteration."""
+    plt = pyplot()
+    if plt is None:
+        return None
+    fig, (ax, ax_r) = plt.subplots(1, 2, figsize=(9.5, 4.3),
+                                   gridspec_kw={"width_ratios": [1, 1.15]})
+    for q, style, color, lw, label in ((q0, "o--", "0.6", 1.5, "start"),
+                                       (res.u, "o-", SOLVER_COLORS["nipm"], 3, "optimum")):
+        pts = arm_points(q)
+        ax.plot(pts[:, 0], pts[:, 1], style, color=color, lw=lw, ms=6, mfc="white", mec=color,
+                mew=1.5, label=f"{label} (circles: joints)")
+    ax.axhline(1.5, color=level_color(2), lw=1.2, label="height limit (level 2)")
+    ax.plot(1.0, 2.5, "*", color=level_color(3), ms=13, label="target (level 3)")
+    ax.plot(0, 0, "ks", ms=7, label="base")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(alpha=0.3)
+    ax.set_title("planar arm: strict priorities", fontsize=9)
+    legend_outside(ax, "below", ncol=2)
+    hist = np.array([h.f for h in res.history] + [res.f])
+    it = np.arange(hist.shape[0])
+    # level 0 is the trust region: the hierarchy's levels are 1, 2, ...
+    markers = "sodv^<>"
+    for k, name in enumerate(res.levels[i].name for i in range(hist.shape[1])):
+        r = np.sqrt(hist[:, k])
+        ax_r.plot(it, r, marker=markers[k % len(markers)], ms=7 - 1.5 * k, mfc="none", lw=1.2,
+                  color=level_color(k + 1),
+                  label=f"{k + 1}: {name}" + (" (0 throughout)" if not r.any() else ""))
+    ax_r.set_xlabel("S-HLSP iteration (0: the start)")
+    ax_r.set_ylabel("residual norm (m, rad)")
+    ax_r.grid(alpha=0.3)
+    ax_r.set_title(f"residual per level: {res.status} after {res.iterations} iterations",
+                   fontsize=9)
+    legend_outside(ax_r, "below", ncol=2, title="level")
+    fig.tight_layout()
+    return save(fig, path, plt)
 
 
 if __name__ == "__main__":

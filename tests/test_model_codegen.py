@@ -10,7 +10,6 @@ import os
 import subprocess
 import sys
 import textwrap
-import time
 import warnings
 from pathlib import Path
 
@@ -94,20 +93,30 @@ def test_compiled_matches_sx(compiled, sx):
         np.testing.assert_allclose(compiled.integrate(u, dx), sx.integrate(u, dx), rtol=1e-14)
 
 
-def test_second_compile_is_a_cache_hit_without_compiler(compiled, sx, cache, monkeypatch):
-    def no_compiler(cmd):
-        raise AssertionError(f"compiler run on a cache hit: {cmd}")
+def spy(monkeypatch, name):
+    """Record the calls of ``codegen.<name>`` (still calling it)."""
+    calls = []
+    real = getattr(codegen, name)
 
-    monkeypatch.setattr(codegen, "_run_compiler", no_compiler)
+    def recorded(*args, **kwargs):
+        calls.append(args)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(codegen, name, recorded)
+    return calls
+
+
+def test_second_compile_is_a_cache_hit_without_compiler(compiled, sx, cache, monkeypatch):
+    builds = spy(monkeypatch, "_build")              # C generation and compilation
+    compiler_runs = spy(monkeypatch, "_run_compiler")
+    locks = spy(monkeypatch, "_locked")              # the slow path takes the lock
     mtime = compiled.codegen.path.stat().st_mtime_ns
-    t0 = time.perf_counter()
     again = make_hierarchy().compile(codegen=True, cache_dir=cache)
-    elapsed = time.perf_counter() - t0
+    assert builds == [] and compiler_runs == [] and locks == []
     assert again.backend == "compiled" and again.codegen.cache_hit
     assert again.codegen.compile_time == 0.0
     assert again.codegen.path == compiled.codegen.path
     assert compiled.codegen.path.stat().st_mtime_ns == mtime
-    assert elapsed < 1.0
     u = random_u(np.random.default_rng(1))
     assert_levels_equal(again.linearize(u, PARAMS), sx.linearize(u, PARAMS))
 
@@ -149,13 +158,15 @@ def test_compile_failure_falls_back(tmp_path, monkeypatch):
     assert not list(tmp_path.glob("*.so")) and not list(tmp_path.glob("*.tmp"))
 
 
-def test_truncated_library_is_rebuilt(compiled, sx, tmp_path, caplog):
+def test_truncated_library_is_rebuilt(compiled, sx, tmp_path, caplog, monkeypatch):
     good = compiled.codegen.path
     broken = tmp_path / good.name
     broken.write_bytes(good.read_bytes()[:200])
+    compiler_runs = spy(monkeypatch, "_run_compiler")
     with caplog.at_level("WARNING", logger="hlsp_model.codegen"):
         prob = make_hierarchy().compile(codegen=True, cache_dir=tmp_path)
     assert prob.backend == "compiled" and not prob.codegen.cache_hit
+    assert len(compiler_runs) == 1                   # the spy sees a real build
     assert "does not load" in caplog.text
     assert broken.stat().st_size == good.stat().st_size
     u = random_u(np.random.default_rng(3))

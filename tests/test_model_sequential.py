@@ -2,7 +2,7 @@
 
 Same hierarchy as tests/test_sequential.py (there with hand-written numpy Jacobians),
 here declared with hlsp_model and solved with ``prob.solve`` / ``prob.controller``,
-checked against the IPOPT cascade of that module.
+checked against the IPOPT reference of that module (the best of several cascades).
 """
 
 import casadi as ca
@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import hlsp_model as hm
-from test_sequential import H_MAX, Q_HI, Q_LO, Q_REST, STARTS, TARGET, arm_objectives, ipopt_cascade
+from test_sequential import (H_MAX, Q_HI, Q_LO, Q_REST, STARTS, TARGET, arm_objectives,
+                             assert_reaches_reference)
 
 
 def planar_arm(contradictory_level1: bool = False):
@@ -47,10 +48,8 @@ def test_prob_solve_reaches_the_ipopt_cascade(q0):
     assert [lv.name for lv in res.levels] == ["joint limits", "height", "target", "posture"]
     f = arm_objectives(res.u)
     np.testing.assert_allclose([lv.residual_norm ** 2 for lv in res.levels], [0.0, *f], atol=1e-9)
-    _, f_ref = ipopt_cascade(q0)
-    if not np.all(np.abs(f[1:] - f_ref[1:]) <= 1e-6 * (1 + f_ref[1:])):
-        _, f_here = ipopt_cascade(res.u)   # another local optimum: the cascade improves nothing
-        np.testing.assert_allclose(f[1:], f_here[1:], rtol=1e-6, atol=1e-9)
+    # the best of IPOPT cascades from several starts (cached: test_sequential asks the same)
+    assert_reaches_reference(res.u, q0)
 
 
 def test_controller_steps_and_keeps_diagnostics():

@@ -1,7 +1,6 @@
-"""Ready-made robots (sample models, Talos from example-robot-data) and the cost of building a Talos hierarchy."""
+"""Ready-made robots (sample models, Talos from example-robot-data) and how a Talos hierarchy is built."""
 
 import sys
-import time
 
 import casadi as ca
 import numpy as np
@@ -87,14 +86,29 @@ def build_talos_hierarchy(robot: Robot):
     return q, dv, levels
 
 
-def test_talos_hierarchy_builds_well_under_a_second(talos_robot):
-    start = time.perf_counter()
-    q, dv, levels = build_talos_hierarchy(talos_robot)
-    elapsed = time.perf_counter() - start
+def test_talos_hierarchy_shares_one_kinematic_chain(talos_robot, monkeypatch):
+    """All 100+ frame poses and the CoM of one configuration share one forward pass: every
+    joint's motion is built exactly once (not once per frame below it), so the expression
+    graph, and the time to build it, grows with the number of joints."""
+    robot = talos_robot
+    calls = {}
+    for i, joint in enumerate(robot.joints):
+        if joint is None:
+            continue
+
+        def counted(q, _i=i, _real=joint.motion):
+            calls[_i] = calls.get(_i, 0) + 1
+            return _real(q)
+
+        monkeypatch.setattr(joint, "motion", counted)
+    q, dv, levels = build_talos_hierarchy(robot)
     rows = sum(c.numel() for level in levels for c in (level if isinstance(level, list) else [level]))
-    moving_frames = sum(frame.parentJoint > 0 for frame in talos_robot.model.frames)
+    moving_frames = sum(frame.parentJoint > 0 for frame in robot.model.frames)
     assert rows == 6 * moving_frames + 2 * 32 + 4 + 32 + 38
-    assert elapsed < 1.0, f"building the Talos hierarchy took {elapsed:.3f} s"
+    assert calls == {i: 1 for i in range(1, robot.model.njoints)}
+    # and a second configuration gets its own chain
+    robot.frame_position(robot.integrate(q, 2 * dv), "left_sole_link")
+    assert sum(calls.values()) > robot.model.njoints - 1
 
 
 def test_talos_frame_jacobians_spot_check(talos_robot):

@@ -2,14 +2,18 @@
 
 The arm has three links of length 1, joint limits, an end-effector height limit, an
 end-effector target that conflicts with it and a posture task. The Jacobians are written
-by hand here (numpy); the reference is a cascade of NLPs through casadi.nlpsol (IPOPT):
-level k minimised with the optimal residuals of the levels above kept as constraints.
+by hand here (numpy); the reference is the best of several cascades of NLPs through
+casadi.nlpsol (IPOPT), level k minimised with the levels above kept at their optimum
+(tests/ipopt_reference.py).
 """
+
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 import pytest
 
+from ipopt_reference import ipopt_cascade, lex_compare, starts_around
 from solver import Level, solve
 from solver.sequential import (Controller, TrustRegion, adapt_radius, reduction_ratio,
                                solve_sequential, with_trust_region)
@@ -52,33 +56,37 @@ def retract(q, dq):
     return q + dq
 
 
-def ipopt_cascade(q0, target=TARGET, h_max=H_MAX, tol=1e-9):
-    """Reference lexicographic optimum by a cascade of IPOPT NLPs; returns (q, f)."""
+@lru_cache(maxsize=None)
+def _arm_reference(q0: tuple, target: tuple, h_max: float, keep: str):
     q = ca.SX.sym("q", 3)
     a = ca.cumsum(q)
     p = ca.vertcat(ca.sum1(ca.cos(a)), ca.sum1(ca.sin(a)))
-    viol = ca.fmax(p[1] - h_max, 0)
-    objectives = [viol ** 2, ca.sumsqr(p - target), ca.sumsqr(q - Q_REST)]
-    # what is kept of a level: its violation (height) or its residual vector (target),
-    # both smooth; a kept squared norm would leave sqrt(tol) of freedom at tangencies
-    f_opt, g_list, lbg, ubg = [], [], [], []
-    x = np.array(q0, float)
-    for k, obj in enumerate(objectives):
-        if k == 1:
-            v = np.sqrt(f_opt[0])
-            g_list.append(p[1] - h_max); lbg.append(-np.inf); ubg.append(v + tol)
-        if k == 2:
-            r = fk(x) - target
-            g_list += [p[0] - target[0], p[1] - target[1]]
-            lbg += [r[0] - tol, r[1] - tol]; ubg += [r[0] + tol, r[1] + tol]
-        g = ca.vertcat(*g_list) if g_list else ca.SX.zeros(0)
-        solver = ca.nlpsol("s", "ipopt", {"x": q, "f": obj, "g": g},
-                           {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-12,
-                            "ipopt.constr_viol_tol": 1e-12, "ipopt.max_iter": 3000})
-        sol = solver(x0=x, lbx=Q_LO, ubx=Q_HI, lbg=lbg, ubg=ubg)
-        x = np.array(sol["x"]).ravel()
-        f_opt.append(float(sol["f"]))
-    return x, np.array(f_opt)
+    levels = [[(p[1], -np.inf, h_max)],
+              [(p[0], target[0], target[0]), (p[1], target[1], target[1])],
+              [(q[i], Q_REST[i], Q_REST[i]) for i in range(3)]]
+    return ipopt_cascade(q, levels, Q_LO, Q_HI, starts_around(np.array(q0), Q_LO, Q_HI), keep=keep)
+
+
+def arm_reference(q0, target=TARGET, h_max=H_MAX, keep="residual"):
+    """Lexicographic optimum (height, target, posture) by IPOPT cascades from q0, three
+    fixed-seed perturbations of it and q = 0, the best kept (tests/ipopt_reference.py);
+    cached: both S-HLSP test modules ask for the same starts."""
+    return _arm_reference(tuple(np.asarray(q0, float)), tuple(np.asarray(target, float)),
+                          float(h_max), keep)
+
+
+def assert_reaches_reference(u, q0):
+    """The objectives (height, target, posture) at ``u`` equal the best IPOPT cascade's
+    (residuals kept: exact to ~1e-9 here) and no cascade keeping the levels' values (the
+    general definition of the optimal sets, accurate to ~1e-6 at this tangency) is
+    lexicographically better."""
+    f = arm_objectives(u)
+    exact = arm_reference(q0)
+    assert lex_compare(f, exact.f, 1e-6) == 0, (
+        f"S-HLSP from {q0}: f = {f.tolist()}, the IPOPT cascades' best {exact.f.tolist()}")
+    general = arm_reference(q0, keep="value")
+    assert lex_compare(f, general.f, 1e-5) <= 0, (
+        f"S-HLSP from {q0}: f = {f.tolist()}, IPOPT (values kept) {general.f.tolist()}")
 
 
 def arm_objectives(q, target=TARGET, h_max=H_MAX):
@@ -96,14 +104,25 @@ def test_converge_mode_reaches_the_ipopt_cascade(q0):
                            trust_region=0.3)
     assert res.success, res.status
     assert np.all(res.u >= Q_LO - 1e-9) and np.all(res.u <= Q_HI + 1e-9)
-    f = arm_objectives(res.u)[[1, 2]]            # level 1 (bounds) is met exactly
+    assert res.f[0] <= 1e-20                      # level 1 (bounds) is met
     np.testing.assert_allclose(res.f[1:], arm_objectives(res.u), rtol=1e-9, atol=1e-12)
-    q_ref, f_ref = ipopt_cascade(q0)
-    if np.all(np.abs(f - f_ref[1:]) <= 1e-6 * (1 + f_ref[1:])):
-        return
-    # nonconvex: a different local optimum is fine if the cascade started there improves nothing
-    _, f_here = ipopt_cascade(res.u)
-    np.testing.assert_allclose(f, f_here[1:], rtol=1e-6, atol=1e-9)
+    # nonconvex: the reference is the best of IPOPT cascades from several starts
+    assert_reaches_reference(res.u, q0)
+
+
+def test_reference_rejects_a_worse_posture_with_the_same_tip():
+    """The check can fail: the mirror image of the reference optimum about the line from
+    the base to the tip reaches the same tip (height and target unchanged) with a worse
+    posture, and is rejected at the lowest level."""
+    u = arm_reference(STARTS[0]).x
+    p = fk(u)
+    angles = 2 * np.arctan2(p[1], p[0]) - np.cumsum(u)
+    mirror = np.angle(np.exp(1j * np.diff(np.r_[0.0, angles])))   # wrapped to (-pi, pi]
+    assert np.all(np.abs(mirror) <= Q_HI)
+    np.testing.assert_allclose(fk(mirror), p, atol=1e-12)
+    assert arm_objectives(mirror)[2] > arm_objectives(u)[2] + 1.0
+    with pytest.raises(AssertionError, match="IPOPT cascades' best"):
+        assert_reaches_reference(mirror, STARTS[0])
 
 
 def test_history_and_levels_reported():

@@ -20,12 +20,17 @@ from solver import Level, Options, solve
     (Level(x_lb=[0.0, 1.0, 2.0], x_ub=[1.0, 0.5, 3.0]), r"level 2.*x_lb > x_ub for variable 1"),
     (Level(x_lb=[0.0, 1.0]), r"level 2.*x_lb.*shape"),
     (Level(A_eq=[["a", "b", "c"]], b_eq=[0.0]), r"level 2.*A_eq.*not numeric"),
-    (Level(A_eq=np.ones((1, 3)), b_eq=[0.0], name="hands"), None),
+    (Level(A_eq=np.ones((1, 3)), b_eq=[1.0], name="hands"), None),
 ])
 def test_bad_input_names_level_and_field(level, match):
     good = Level(A_eq=np.eye(3), b_eq=np.zeros(3), name="first")
     if match is None:
-        solve([good, level])
+        # the valid control: level 1 fixes x = 0, so "hands" (sum x = 1) stays 1 short
+        res = solve([good, level])
+        assert res.success and [lv.name for lv in res.levels] == ["first", "hands"]
+        np.testing.assert_array_equal(res.x, np.zeros(3))
+        assert res.levels[0].f == 0.0 and res.levels[1].f == pytest.approx(1.0, abs=1e-14)
+        assert res.levels[1].method == "skipped"  # no variable left
         return
     with pytest.raises(ValueError, match=match):
         solve([good, level])
