@@ -324,7 +324,9 @@ class CompiledHierarchy:
 
         Delegates to :func:`hlsp_model.sequential.solve_hierarchy` (keywords
         ``max_iter``, ``tol``, ``trust_radius``, ``trust_region``, ``method``,
-        ``options``).
+        ``options``). ``trust_radius`` (default 0.1) is the initial radius, which
+        may grow up to ``max(1, trust_radius)``; pass
+        ``trust_region=hm.TrustRegion(radius=r, max_radius=r)`` to bound every step.
 
         Returns
         -------
@@ -341,6 +343,19 @@ class CompiledHierarchy:
 
         Delegates to :class:`hlsp_model.sequential.HierarchyController`
         (keywords ``trust_region``, ``method``, ``options``, ``warm_start``).
+
+        Parameters
+        ----------
+        trust_radius : float
+            The largest step per tick (infinity norm of the tangent step: rad
+            for revolute joints, m for prismatic ones): the radius starts there,
+            shrinks after poor steps and regrows up to it, never beyond. For a
+            radius that may grow, pass ``trust_region=hm.TrustRegion(radius=r,
+            max_radius=R)``.
+
+        Returns
+        -------
+        HierarchyController
         """
         from .sequential import HierarchyController
 

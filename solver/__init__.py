@@ -1,15 +1,18 @@
 """NIPM-HLSP: the nullspace interior-point method for hierarchical least-squares programs.
 
 numpy + scipy only. Entry point :func:`solve`; data types :class:`Level`,
-:class:`Options`, :class:`Result`.
+:class:`Options`, :class:`Result`. BLAS runs with one thread inside the
+library's calls (:mod:`solver.threads`: ``HLSP_BLAS_THREADS``,
+:func:`set_blas_threads`, :func:`blas_thread_limit`, :func:`single_blas_thread`).
 """
 
 from .level import Level
 from .nipm import solve
 from .options import Options
 from .result import LevelMultipliers, LevelResult, Result
-from .threads import single_blas_thread
+from .threads import blas_thread_limit, get_blas_threads, set_blas_threads, single_blas_thread
 from .warm_start import WarmStart
 
 __all__ = ["Level", "Options", "Result", "LevelResult", "LevelMultipliers", "solve",
-           "single_blas_thread", "WarmStart"]
+           "single_blas_thread", "blas_thread_limit", "set_blas_threads", "get_blas_threads",
+           "WarmStart"]

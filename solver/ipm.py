@@ -198,7 +198,10 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         lamg = gamma * lam
         Kp += lamg
         denom = w + lamg
-        d = lam / denom
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+            d = lam / denom
+        if not np.isfinite(d).all():
+            break  # weights beyond floating point: keep the last finite iterate, unconverged
         linear.factor(d)
         if has_fixed:  # explicit active rows (Schur form): correct their drift too
             linear.drift = fixed @ z
@@ -237,6 +240,8 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
             alpha = min(1.0, ftb * _max_step(wl, dwl))
         else:
             alpha = 1.0
+        if not (np.isfinite(alpha) and np.isfinite(dz).all() and np.isfinite(dwl).all()):
+            break  # a non-finite step is never taken: the level stays unconverged
         z += alpha * dz
         if me:
             r_eq += alpha * (E @ dz)

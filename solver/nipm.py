@@ -14,6 +14,7 @@ from .subspace import NullspaceSubspace, SchurSubspace
 from .options import METHODS, Options
 from .result import LevelMultipliers, LevelResult, Result
 from .standard_form import SRC_BOUND, SRC_EQ, SRC_IN, StandardLevel, standardize
+from .threads import limit_blas_threads
 from .warm_start import WarmStart, row_keys
 
 __all__ = ["solve"]
@@ -29,6 +30,7 @@ _NO_ROWS.flags.writeable = False
 _NO_KEYS = np.zeros(0, dtype=np.int64)
 
 
+@limit_blas_threads
 def solve(levels: list[Level], method: str = "auto", options: Options | None = None,
           n: int | None = None, warm_start: WarmStart | None = None) -> Result:
     """Solve a hierarchical least-squares program.
@@ -58,6 +60,12 @@ def solve(levels: list[Level], method: str = "auto", options: Options | None = N
     ------
     ValueError
         For invalid input (naming the level and field) or an unknown method.
+
+    Notes
+    -----
+    BLAS runs with one thread during the call, and the previous thread counts
+    are restored after it (see :mod:`solver.threads` for the way out,
+    ``HLSP_BLAS_THREADS=keep`` or ``solver.set_blas_threads(None)``).
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")

@@ -44,7 +44,14 @@ class Options:
         the complementarity products fall below ``polish_trigger``, guess the
         active set from the slack/multiplier pairs, solve the resulting
         equality-constrained least-squares problem exactly and stop the level
-        if that point passes the KKT check. ``False`` gives the paper's method.
+        if that point passes the KKT check. ``False`` runs the paper's IPM without
+        it; these implementation choices still apply then: a level whose rows all hold
+        at the current point is accepted without Newton iterations; inactive rows that
+        the active set already fixes (zero after projection) leave the inactive set; a
+        level stopped at the cap has its step shortened so that no higher-level row
+        ends worse than it started; the virtual level (23) and the level's own active
+        rows (24) enter the nullspace in one update (the paper makes two; the
+        nullspace of their union is the same).
     polish_trigger : float
         Complementarity level at which refinement is first tried (then again
         each time it has dropped tenfold, and at the iteration cap).

@@ -23,6 +23,15 @@ Two modes (Pfeiffer et al. 2018, 2023; paper section 5):
 * :func:`solve_sequential` (converge): steps accepted or rejected by that ratio,
   the radius shrunk on rejection, until a lexicographic stationary point (every
   level's step and predicted reduction ~0) or ``max_iter``.
+
+Radii bound the infinity norm of the tangent step (rad for revolute joints, m
+for prismatic ones). A plain number ``r`` means, in real time, the largest step
+per tick (:func:`as_trust_region`: the radius only shrinks and regrows up to
+``r``), and in converge mode the initial radius of the optimiser, which may grow
+up to ``max(1, r)`` (:func:`converge_trust_region`). A :class:`TrustRegion` sets
+the whole rule in either mode.
+
+Both run with one BLAS thread (see :mod:`solver.threads`).
 """
 
 from __future__ import annotations
@@ -37,10 +46,12 @@ import numpy as np
 from .level import Level
 from .nipm import solve
 from .options import Options
+from .threads import limit_blas_threads
 
 __all__ = ["TrustRegion", "Controller", "StepInfo", "SequentialResult", "LevelResidual",
            "solve_sequential",
-           "adapt_radius", "as_trust_region", "level_objectives_at_zero", "reduction_ratio"]
+           "adapt_radius", "as_trust_region", "converge_trust_region", "level_objectives_at_zero",
+           "reduction_ratio"]
 
 log = logging.getLogger(__name__)
 
@@ -50,21 +61,53 @@ Retract = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 @dataclass(frozen=True)
 class TrustRegion:
-    """Trust-region radius and its adaptation rule.
+    """Trust-region level 0 of S-HLSP: ``-radius <= dx_i <= radius``, and its adaptation.
+
+    Radii are bounds on the infinity norm of the tangent step ``dx`` (every
+    coordinate): rad for revolute joints, m for prismatic joints and the
+    translation of a free-flyer base, rad for its rotation (the tangent of the
+    quaternion); for a plain vector unknown, the units of the unknown itself.
+    Real time, a radius is the most any coordinate moves in one tick.
+
+    The radius adapts from the ratio of the actual to the predicted reduction of
+    the highest-priority level whose residual changed: it grows by ``grow`` after a
+    good step (ratio above ``good``) that reached it, shrinks by ``shrink`` after a
+    poor one (ratio below ``poor``), and always stays within
+    ``[min_radius, max_radius]``.
+
+    A plain number given as ``trust_radius`` / ``trust_region`` (see
+    :func:`as_trust_region`) is a bound: ``TrustRegion(radius=r, max_radius=r)``,
+    which only shrinks and regrows up to ``r``. For a radius that grows beyond its
+    start, pass ``TrustRegion(radius=r, max_radius=R)`` with ``R > r``.
 
     Parameters
     ----------
     radius : float
-        Initial radius (infinity norm of the tangent step; e.g. rad for joints).
-    min_radius, max_radius : float
-        Limits of the adaptation.
-    good, poor : float
-        Ratio thresholds: above ``good`` a step that hit the radius enlarges it,
-        below ``poor`` the radius shrinks.
-    grow, shrink : float
-        Factors applied then.
+        Initial radius (infinity norm of the tangent step; rad for revolute
+        joints, m for prismatic ones).
+    min_radius : float
+        Smallest radius the adaptation may reach. Converge mode stops with
+        ``status="radius_collapsed"`` when a step is rejected at this radius.
+    max_radius : float
+        Largest radius the adaptation may reach: the bound on every coordinate
+        of every step.
+    good : float
+        Ratio above which a step that reached the radius enlarges it.
+    poor : float
+        Ratio below which the radius shrinks.
+    grow : float
+        Factor (> 1) applied to the radius after a good step that reached it.
+    shrink : float
+        Factor (in (0, 1)) applied to the radius after a poor step.
     accept : float
-        Converge mode: a step is accepted when the ratio exceeds this.
+        Converge mode only: a step is accepted when its ratio exceeds this
+        (real time accepts every step).
+
+    Raises
+    ------
+    ValueError
+        Unless ``0 < min_radius <= radius <= max_radius``,
+        ``0 <= accept <= poor < good``, ``grow > 1`` and ``0 < shrink < 1``.
     """
 
     radius: float = 0.1
@@ -87,11 +130,51 @@ class TrustRegion:
 
 
 def as_trust_region(trust_region: "TrustRegion | float") -> "TrustRegion":
-    """A :class:`TrustRegion`, or the default rule starting from a given radius."""
+    """A :class:`TrustRegion`, or the rule bounded by a given radius.
+
+    Parameters
+    ----------
+    trust_region : TrustRegion or float
+        A rule, returned as it is, or a radius ``r`` (infinity norm of the
+        tangent step): ``TrustRegion(radius=r, max_radius=r)`` with the default
+        adaptation, i.e. ``r`` is the upper bound on every step, the radius only
+        shrinks and regrows up to ``r`` (``min_radius`` is lowered to ``r`` if
+        ``r`` is below the default ``1e-8``).
+
+    Returns
+    -------
+    TrustRegion
+    """
     if isinstance(trust_region, TrustRegion):
         return trust_region
     radius = float(trust_region)
-    return TrustRegion(radius=radius, max_radius=max(1.0, radius))
+    if not (radius > 0 and np.isfinite(radius)):
+        raise ValueError(f"trust radius must be a positive finite number, got {trust_region!r}")
+    return TrustRegion(radius=radius, max_radius=radius,
+                       min_radius=min(TrustRegion.min_radius, radius))
+
+
+def converge_trust_region(trust_region: "TrustRegion | float") -> "TrustRegion":
+    """The radius rule of converge mode: a float is the *initial* radius.
+
+    Converge mode's steps are iterations of an optimiser, not motions of a robot,
+    so a plain radius ``r`` may grow: ``TrustRegion(radius=r, max_radius=max(1, r))``
+    (a bound at ``r`` makes it crawl along curved optimal sets of higher levels).
+    A :class:`TrustRegion` is returned as it is (give ``max_radius=r`` for a bound).
+
+    Parameters
+    ----------
+    trust_region : TrustRegion or float
+
+    Returns
+    -------
+    TrustRegion
+    """
+    if isinstance(trust_region, TrustRegion):
+        return trust_region
+    tr = as_trust_region(trust_region)
+    return TrustRegion(radius=tr.radius, min_radius=tr.min_radius,
+                       max_radius=max(TrustRegion.max_radius, tr.radius))
 
 
 def adapt_radius(radius: float, ratio: float | None, hit_radius: bool, tr: TrustRegion) -> float:
@@ -264,7 +347,11 @@ class Controller:
     linearize, retract, nx
         See the module docstring.
     trust_region : TrustRegion or float
-        The radius rule (a float sets the initial radius).
+        The radius rule. A float ``r`` is the largest step per tick: no
+        coordinate of a tangent step ever exceeds ``r`` (the radius starts at
+        ``r``, shrinks after poor steps and regrows up to ``r``; see
+        :func:`as_trust_region`). Pass a :class:`TrustRegion` with
+        ``max_radius > radius`` for a radius that grows beyond its start.
     method : str
         HLSP method (``"auto"``, ``"nf"``, ``"ls"``, ``"snf"``).
     options : Options, optional
@@ -279,6 +366,7 @@ class Controller:
     -----
     The ratio of the previous step is known at the next call, because the new
     linearisation at dx = 0 holds the actual residuals: no extra evaluation.
+    :meth:`step` runs with one BLAS thread (see :mod:`solver.threads`).
     """
 
     def __init__(self, linearize: Linearize, retract: Retract, nx: int,
@@ -302,8 +390,20 @@ class Controller:
         self.last = None
         self._pending = None
 
+    @limit_blas_threads
     def step(self, u: np.ndarray) -> np.ndarray:
-        """One control tick: linearise at ``u``, solve the HLSP, return the retracted point."""
+        """One control tick: linearise at ``u``, solve the HLSP, return the retracted point.
+
+        Parameters
+        ----------
+        u : numpy.ndarray
+            The current point.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``retract(u, dx)`` with ``max |dx_i| <= radius <= trust_region.max_radius``.
+        """
         t0 = time.perf_counter()
         levels = self.linearize(u)
         t_eval = time.perf_counter() - t0
@@ -371,6 +471,7 @@ class SequentialResult:
     history: list[StepInfo] = field(default_factory=list)
 
 
+@limit_blas_threads
 def solve_sequential(linearize: Linearize, retract: Retract, u0: np.ndarray, nx: int,
                      max_iter: int = 100, tol: float = 1e-8,
                      trust_region: TrustRegion | float = 0.1, method: str = "auto",
@@ -389,6 +490,10 @@ def solve_sequential(linearize: Linearize, retract: Retract, u0: np.ndarray, nx:
         Stationarity: the step's infinity norm below ``tol`` (without touching the
         radius) and every level's predicted reduction below ``tol (1 + f_k)``.
     trust_region : TrustRegion or float
+        The radius rule. A float is the initial radius, which may grow up to
+        ``max(1, radius)`` (see :func:`converge_trust_region`; unlike
+        :class:`Controller`, where a float is a bound). Pass
+        ``TrustRegion(radius=r, max_radius=r)`` to bound every step by ``r``.
     method, options
         Passed to :func:`solver.solve`.
     warm_start : bool
@@ -397,8 +502,12 @@ def solve_sequential(linearize: Linearize, retract: Retract, u0: np.ndarray, nx:
     Returns
     -------
     SequentialResult
+
+    Notes
+    -----
+    Runs with one BLAS thread (see :mod:`solver.threads`).
     """
-    tr = as_trust_region(trust_region)
+    tr = converge_trust_region(trust_region)
     if max_iter < 1:
         raise ValueError(f"max_iter must be >= 1, got {max_iter}")
     options = options or Options()

@@ -65,7 +65,7 @@ def _signed_violation(v, lo, up):
     return np.where(v > up, v - up, np.where(v < lo, v - lo, 0.0))
 
 
-def certify(levels: list[Level], x: np.ndarray, tol: float = 1e-7, xtol: float = 1e-10,
+def certify(levels: list[Level], x: np.ndarray, tol: float = 1e-7, vtol: float = 1e-8,
             active_tol: float = 1e-7) -> list[LevelCertificate]:
     """KKT certificate of every level of ``x``.
 
@@ -74,12 +74,12 @@ def certify(levels: list[Level], x: np.ndarray, tol: float = 1e-7, xtol: float =
     levels : list of Level
     x : ndarray
         The point to certify.
-    tol, xtol : float
+    tol, vtol : float
         Stationarity holds when the residual of the multiplier fit is below
-        ``tol (1 + sum |terms of grad f_k|) + xtol (1 + ||x||) 2 sum ||a_i||^2`` (sum over
-        the level's equality rows and violated rows): the second term is the gradient
-        change of a displacement of ``x`` by ``xtol (1 + ||x||)``, which is what rounding
-        leaves on rows of large norm.
+        ``tol (1 + sum |terms of grad f_k|) + 2 vtol sum_i ||a_i|| (1 + |a_i| |x| + |t_i|)``
+        (the sum over the level's equality rows and violated rows, ``t_i`` their targets):
+        the second term is the gradient that errors of ``vtol`` relative to each row's
+        magnitude leave, which is what relative stopping tests allow on badly scaled rows.
     active_tol : float
         A row is on its bound (or violated) when it is off by more than
         ``active_tol * (1 + |bound| + ||a|| ||x||)``.
@@ -96,8 +96,12 @@ def certify(levels: list[Level], x: np.ndarray, tol: float = 1e-7, xtol: float =
         viol = _signed_violation(v, lo, up)
         g = 2 * E.T @ r + 2 * A.T @ viol
         scale = 1.0 + float(np.sum(2 * np.abs(E).T @ np.abs(r) + 2 * np.abs(A).T @ np.abs(viol)))
-        curvature = 2 * (float(np.sum(E * E)) + float(np.sum(A[viol != 0] ** 2)))
-        allowed = tol * scale + xtol * (1 + float(np.linalg.norm(x))) * curvature
+        # per row: the gradient 2 a_i dv_i of a value error dv_i = vtol (1 + |a_i| |x| + |target|)
+        tgt_in = np.where(viol > 0, np.abs(up), np.where(viol < 0, np.abs(lo), 0.0))
+        ax = np.abs(x)
+        row_err = np.concatenate([np.abs(E) @ ax + np.abs(e), (np.abs(A) @ ax + tgt_in)[viol != 0]])
+        row_norm = np.concatenate([np.linalg.norm(E, axis=1), np.linalg.norm(A[viol != 0], axis=1)])
+        allowed = tol * scale + 2 * vtol * float(row_norm @ (1 + row_err))
         cols = [a for a in held] + [s * a for a, s in signed]
         if cols:
             C = np.array(cols).T
@@ -164,7 +168,9 @@ def _svd_cascade(eq_levels, n, rcond):
             continue
         EN = E @ N
         U, S, Vt = np.linalg.svd(EN, full_matrices=True)
-        rank = int(np.sum(S > rcond * max(S[0], 1e-300))) if S.size else 0
+        # rank relative to the rows themselves: rows that lie in the span of the levels
+        # above leave only rounding in E N, which must not count as a direction
+        rank = int(np.sum(S > rcond * max(float(np.abs(E).max(initial=0.0)), 1e-300)))
         if rank:
             z = Vt[:rank].T @ ((U[:, :rank].T @ (e - E @ x)) / S[:rank])
             x = x + N @ z
@@ -194,19 +200,43 @@ def exact_cascade(levels: list[Level], n: int,
         except RuntimeError:
             continue
     for what, x0 in [*tried, *guesses]:
+        # every variant this guess leads to; the lexicographically best certified one wins
+        # (a certificate at a tolerance cannot tell a point that took a weak direction for
+        # a strong one from the optimum on rows of norm 1e-4; the objectives can)
+        found = []
         for tol in (1e-9, 1e-7, 1e-5, 1e-11):
             for rcond in (1e-10, 1e-8, 1e-12):
                 x = x0
                 for rounds in range(1, 4):
                     x = _svd_cascade(_equality_hierarchy(levels, x, n, tol), n, rcond)
-                    if not np.all(np.isfinite(x)):
-                        break
+                    if not np.all(np.isfinite(x)) or np.linalg.norm(x) > 1e6 * (1 + np.linalg.norm(x0)):
+                        break  # a null direction taken for a direction: not an answer
                     if certified(levels, x):
-                        return (x, level_objectives(levels, x),
-                                f"active sets guessed by {what} (rows within {tol:g} of a bound, "
-                                f"{rounds} round(s)), exact SVD-nullspace cascade of that "
-                                f"equality hierarchy (rcond {rcond:g}), KKT-certified (tests/certificate.py)")
+                        found.append((x, f"active sets guessed by {what} (rows within {tol:g} of "
+                                      f"a bound, {rounds} round(s)), exact SVD-nullspace cascade "
+                                      f"of that equality hierarchy (rcond {rcond:g}), "
+                                      "KKT-certified (tests/certificate.py)"))
+                        break
+        if not found and np.all(np.isfinite(x0)) and certified(levels, x0):
+            found.append((x0, f"{what}, KKT-certified (tests/certificate.py)"))
+        if found:
+            best_x, best_how = found[0]
+            best_f = level_objectives(levels, best_x)
+            for x, how in found:
+                f = level_objectives(levels, x)
+                if _lex_less(f, best_f, 1e-9):
+                    best_x, best_how, best_f = x, how, f
+            return best_x, best_f, best_how
     raise NotCertified("no certified reference: every active-set guess failed the KKT check")
+
+
+def _lex_less(f, g, rtol: float) -> bool:
+    """``f`` lexicographically smaller than ``g``: the first level that differs by more
+    than ``rtol (1 + |g_k|)`` decides."""
+    for a, b in zip(f, g):
+        if abs(a - b) > rtol * (1 + abs(b)):
+            return a < b
+    return False
 
 
 def lex_equal(f, g, rtol: float = 1e-6, floor: float = 0.0) -> int | None:

@@ -24,7 +24,7 @@ inequality[j] + bounds[j])`` (README, ``Result.multipliers``), with
   (``test_pushed_bound_is_an_implicit_equality``).
 
 Whether a row can leave its bound is decided by a linear program over ``S_{k-1}`` (HiGHS
-through scipy), ``S_{k-1}`` built from the QP cascade's point (``oracle.qp_cascade``), not
+through scipy), ``S_{k-1}`` built from the exact, KKT-certified cascade's point (``certificate.exact_cascade``), not
 from the solver's answer. The stationarity test alone would pass for any least-squares
 fit of ``grad f_k`` on the rows the solver happens to hold active; the signs and the
 zeros are what certify that those rows are the right ones.
@@ -36,7 +36,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from oracle import qp_cascade
+from certificate import exact_cascade
 from solver import Level, Options, solve
 from solver.io import read_case
 from solver.level import validate_levels
@@ -228,7 +228,7 @@ _SETS = {}
 def reference_sets(key, levels, n) -> OptimalSets:
     """The optimal sets of a problem (one QP cascade per problem, shared by the methods)."""
     if key not in _SETS:
-        x_ref, _ = qp_cascade(levels, n)
+        x_ref, _ = exact_cascade(levels, n)[:2]
         _SETS[key] = OptimalSets(validate_levels(levels, n)[0], n, x_ref)
     return _SETS[key]
 
@@ -381,7 +381,7 @@ def test_merged_bounds_credit_the_tighter_level():
     levels = [Level(x_lb=[-2.0, -2.0], x_ub=[2.0, 2.0], name="limits"),
               Level(x_lb=[-1.0, -1.0], x_ub=[1.0, 1.0], name="trust region"),
               Level(A_eq=np.eye(2), b_eq=[5.0, -4.0], name="far")]
-    sets = OptimalSets(validate_levels(levels)[0], 2, qp_cascade(levels, 2)[0])
+    sets = OptimalSets(validate_levels(levels)[0], 2, exact_cascade(levels, 2)[:2][0])
     for method in METHODS:
         res = solve(levels, method=method, options=Options(multipliers=True))
         np.testing.assert_allclose(res.x, [1.0, -1.0], atol=1e-10)
@@ -400,7 +400,7 @@ def test_pushed_bound_is_an_implicit_equality():
     its value on ``S_0``."""
     levels = [Level(x_lb=[0.0, -np.inf], x_ub=[np.inf, np.inf]), Level(A_eq=[[1.0, 0.0]], b_eq=[-1.0]),
               Level(A_eq=[[1.0, 0.0]], b_eq=[5.0])]
-    sets = OptimalSets(validate_levels(levels)[0], 2, qp_cascade(levels, 2)[0])
+    sets = OptimalSets(validate_levels(levels)[0], 2, exact_cascade(levels, 2)[:2][0])
     a = np.array([1.0, 0.0])
     assert sets.movable(1, a, 0.0, 1) and not sets.movable(2, a, 0.0, 1)
     for method in METHODS:

@@ -1,165 +1,133 @@
-"""Property-based tests over random HLSPs with degenerate structure (hypothesis).
+"""Property-based tests over random degenerate HLSPs (hypothesis, ``hlsp_strategies``).
 
-Problems mix duplicate and zero rows, empty levels, lo == up rows, contradictory
-pairs, row scales over 1e-3..1e3, pushes against higher-level bounds, n from 1 up,
-and levels that exhaust the freedom. Properties:
+For every method and with and without the active-set refinement:
 
-* no exception, no NaN;
-* lexicographically never worse than an independent cascade of QPs (DAQP): at the
-  first level where the two differ by more than the tolerance, ours is the smaller;
+* no exception, and no non-finite number in any result;
+* every level reported solved passes the independent KKT certificate
+  (``certificate.certify``: the level's gradient is a sign-correct combination of the
+  normals of the higher levels' active rows);
+* every level ties with an exact, certified cascade (``certificate.exact_cascade``);
+  no level is skipped because a higher one looked better;
 * the same input gives bit-identical output.
+
+What cannot be compared (a level at the iteration cap, a problem for which no certified
+reference exists) is counted, and the counts are asserted to be rare.
 """
 
+from __future__ import annotations
+
+from collections import Counter
+
 import numpy as np
-import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from oracle import qp_cascade
-from solver import Level, Options, solve
+from certificate import NotCertified, certify, exact_cascade, lex_equal
+from hlsp_strategies import SETTINGS, hlsps
+from solver import Options, solve
 
-SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
-
-
-def make_hlsp(integer, boolean, choice, rng, max_n=6, max_levels=4):
-    """A random HLSP of the degenerate family; the draws come from the callables
-    ``integer(lo, hi)``, ``boolean()``, ``choice(options)`` (hypothesis or numpy)."""
-    n = integer(1, max_n)
-    p = integer(1, max_levels)
-    levels = []
-    x_feas = rng.uniform(-0.5, 0.5, n)  # level 1 is made feasible around this point
-    for k in range(p):
-        kind = choice(["eq", "in", "mixed", "bounds", "empty"])
-        lv = {}
-        if kind in ("eq", "mixed"):
-            m = integer(0, n + 2)
-            A = rng.standard_normal((m, n))
-            b = 3 * rng.standard_normal(m)
-            if m >= 2 and boolean():
-                A[1] = A[0]                       # duplicate row, other right-hand side
-            if m >= 1 and boolean():
-                A[-1] = 0.0                       # zero row
-            lv.update(A_eq=A, b_eq=b)
-        if kind in ("in", "mixed"):
-            m = integer(0, 2 * n + 2)
-            A = rng.standard_normal((m, n)) * 10.0 ** rng.uniform(-3, 3, (m, 1))
-            c = A @ x_feas
-            lo = c - rng.uniform(0, 1, m) * np.abs(c).max(initial=1.0)
-            up = c + rng.uniform(0, 1, m) * np.abs(c).max(initial=1.0)
-            if k > 0:                             # pushes: targets outside
-                shift = rng.standard_normal(m) * 5 * (np.abs(c) + 1)
-                lo, up = lo + shift, up + shift
-            if m >= 1 and boolean():
-                lo[0] = up[0]                     # lo == up
-            if m >= 2 and boolean():
-                A[1] = A[0]                       # contradictory pair
-                lo[1], up[1] = up[0] + 1.0, np.inf
-                lo[0] = -np.inf
-            inf_lo = rng.random(m) < 0.3
-            inf_up = rng.random(m) < 0.3
-            lo[inf_lo & ~inf_up] = -np.inf
-            up[inf_up & ~inf_lo] = np.inf
-            lv.update(A_in=A, lb=lo, ub=up)
-        if kind == "bounds":
-            half = rng.uniform(0.05, 1.0, n)
-            centre = x_feas if k == 0 else x_feas + rng.standard_normal(n)
-            lv.update(x_lb=centre - half, x_ub=centre + half)
-        levels.append(Level(**lv, name=f"L{k + 1}"))
-    return levels, n
+CONFIGS = {"refined": Options(), "paper": Options(polish=False)}
 
 
-@st.composite
-def hlsps(draw, max_n=6, max_levels=4):
-    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    return make_hlsp(lambda lo, hi: draw(st.integers(lo, hi)), lambda: draw(st.booleans()),
-                     lambda opts: draw(st.sampled_from(opts)), rng, max_n, max_levels)
+def value_tolerance(method: str, config: str) -> float:
+    """The certificate's tolerance on row values (relative to the problem's largest).
 
-
-def random_hlsp(rng):
-    """The same family drawn with numpy only."""
-    return make_hlsp(lambda lo, hi: int(rng.integers(lo, hi + 1)), lambda: bool(rng.random() < 0.5),
-                     lambda opts: opts[int(rng.integers(len(opts)))], rng)
-
-
-def lex_compare(f, g, rtol=1e-6, better_rtol=1e-12):
-    """-1 if f is lexicographically better than g, +1 if worse, 0 if tied.
-
-    A level counts as better as soon as it is smaller by more than ``better_rtol``
-    (a reference that gave up accuracy there may gain below; that is not our loss),
-    as worse only when larger by more than ``rtol``.
+    1e-8 with the refinement's exact finish; 1e-7 for the Schur normal form (normal
+    equations square the condition number); 1e-6 for the paper's IPM alone, which stops
+    on its relative KKT test and leaves values off by up to ~1e-7 relative on rows scaled
+    over 1e-3..1e3 (measured on this family). Objectives are compared at 1e-5 regardless.
     """
-    for a, b in zip(f, g):
-        # better: clearly smaller, or a fraction of a small reference value (an oracle that
-        # stopped at a residual of 1e-14 on rows of norm 1e-3 gains below by that slack)
-        if a < b - better_rtol * (1 + abs(b)) or (b > 1e-20 and a < 0.5 * b):
-            return -1
-        if a > b + rtol * (1 + abs(b)):
-            return 1
-    return 0
+    if config == "paper":
+        return 1e-6
+    return 1e-7 if method == "snf" else 1e-8
 
 
-@settings(max_examples=3000, **SETTINGS)
-@given(hlsps())
-def test_never_worse_than_a_cascade_and_no_nan(problem):
-    """A solve that reports success is never lexicographically worse than a cascade of
-    QPs; one that stops at the iteration cap says so (status "max_iter")."""
-    levels, n = problem
-    res = solve(levels, n=n)
-    assert np.all(np.isfinite(res.x)) and np.all(np.isfinite(res.f))
-    assert res.success == all(lv.status != "max_iter" for lv in res.levels)
-    if not res.success:
-        res = solve(levels, n=n, options=Options(max_iter=100))
-        assert np.all(np.isfinite(res.x))
+def check_result(levels, res, what: str, vtol: float = 1e-8) -> None:
+    """Finite everywhere; the levels reported solved, down to the first one at the cap,
+    pass the KKT certificate."""
+    assert np.all(np.isfinite(res.x)) and np.all(np.isfinite(res.f)), f"{what}: non-finite result"
+    certs = certify(levels, res.x, vtol=vtol)
+    for k, (lv, c) in enumerate(zip(res.levels, certs)):
+        if lv.status == "max_iter":
+            assert not res.success, f"{what}: level {k + 1} at the cap but success=True"
+            break
+        assert c.ok, f"{what}: level {k + 1} reported {lv.status!r} fails the KKT certificate ({c.residual:.3g})"
+
+
+def test_solutions_are_certified_and_tie_with_an_exact_cascade():
+    stats = Counter()
+
+    @settings(max_examples=700, **SETTINGS)
+    @given(hlsps(), st.sampled_from(["auto", "nf", "ls", "snf"]), st.sampled_from(list(CONFIGS)))
+    def prop(problem, method, config):
+        levels, n = problem
+        stats["total"] += 1
+        stats[config] += 1
+        what = f"{method} {config}"
+        vtol = value_tolerance(method, config)
+        res = solve(levels, method=method, n=n, options=CONFIGS[config])
+        check_result(levels, res, what, vtol)
         if not res.success:
-            return  # counted by test_cap_is_rarely_the_answer
-    try:
-        _, f_ref = qp_cascade(levels, n)
-    except RuntimeError:
-        return  # the oracle gave up; nothing to compare against
-    assert lex_compare(res.f, f_ref, 1e-5) <= 0, (res.f, f_ref)
+            stats[f"{config} capped at 20"] += 1
+            opts = Options(max_iter=100, polish=CONFIGS[config].polish)
+            res = solve(levels, method=method, n=n, options=opts)
+            check_result(levels, res, what + " max_iter=100", vtol)
+            if not res.success:
+                stats[f"{config} capped at 100"] += 1
+                return
+        try:  # our least-squares form only guesses active sets if the peers' cascades fail
+            _, f_ref, _ = exact_cascade(levels, n, guesses=(
+                ("NIPM-ls", solve(levels, method="ls", n=n).x),))
+        except NotCertified:
+            stats["no certified reference"] += 1
+            return
+        bad = lex_equal(res.f, f_ref, 1e-5)
+        if bad is not None and res.f[bad] < f_ref[bad]:
+            # ours is better where they first differ, and certified (check_result): the
+            # reference's active-set guess was wrong there; counted, must stay rare
+            stats["reference beaten"] += 1
+            return
+        assert bad is None, (f"{what}: level {bad + 1} f = {res.f[bad]!r} vs exact {f_ref[bad]!r}; "
+                             f"all {res.f.tolist()} vs {f_ref.tolist()}")
+
+    prop()
+    total, refined, paper = stats["total"], stats["refined"], stats["paper"]
+    assert total >= 600, stats
+    assert stats["no certified reference"] + stats["reference beaten"] <= 0.01 * total, stats
+    assert stats["refined capped at 20"] <= 0.03 * refined, stats
+    assert stats["refined capped at 100"] <= 0.005 * refined, stats
+    # the paper's method alone stalls where lower levels push on higher bounds (9 % of
+    # this family at 100 iterations: issue 12); its capped results are still checked above
+    assert stats["paper capped at 100"] <= 0.15 * paper, stats
 
 
-def test_cap_is_rarely_the_answer():
-    """Over 1000 random problems of the same family (row scales 1e-3..1e3, pushes far
-    outside), at most 1% still stop at a cap of 100 iterations per level, and at most
-    5% at the real-time default of 20."""
-    rng = np.random.default_rng(2026)
-    capped20 = capped100 = 0
-    trials = 1000
-    for _ in range(trials):
-        levels, n = random_hlsp(rng)
-        res = solve(levels, n=n)
-        if not res.success:
-            capped20 += 1
-            if not solve(levels, n=n, options=Options(max_iter=100)).success:
-                capped100 += 1
-    assert capped20 <= 0.05 * trials, capped20
-    assert capped100 <= 0.01 * trials, capped100
-
-
-@settings(max_examples=1000, **SETTINGS)
-@given(hlsps(max_n=5, max_levels=3), st.sampled_from(["nf", "ls", "snf"]))
-def test_every_method_agrees_with_auto(problem, method):
-    levels, n = problem
-    a = solve(levels, n=n)
-    b = solve(levels, method=method, n=n)
-    assert np.all(np.isfinite(b.x))
-    if not (a.success and b.success):  # compare converged answers where there are some
-        a = solve(levels, n=n, options=Options(max_iter=100))
-        b = solve(levels, method=method, n=n, options=Options(max_iter=100))
-        # an uncertified pair must still agree (how rare the cap is, is
-        # test_cap_is_rarely_the_answer's business); seen on a 5-variable problem with
-        # row norms from 0.002 to 2800, where Clarabel gives up too
-    # objectives below 1e-15 (residuals of 3e-8, rounding on rows of norm up to 400) tie
-    floor = 1e-15
-    assert lex_compare(np.maximum(b.f, floor), np.maximum(a.f, floor), 1e-5, 1e-5) == 0, (
-        method, b.f, a.f)
-
-
-@settings(max_examples=500, **SETTINGS)
+@settings(max_examples=300, **SETTINGS)
 @given(hlsps())
 def test_bit_identical_repeats(problem):
     levels, n = problem
     a, b = solve(levels, n=n), solve(levels, n=n)
     assert a.x.tobytes() == b.x.tobytes()
     assert [lv.iterations for lv in a.levels] == [lv.iterations for lv in b.levels]
+
+
+def test_the_strategy_reaches_the_hard_cases():
+    """The drawn family is what the docstring says: mostly several levels and variables,
+    and the refinement has work to do (Newton iterations) in most examples."""
+    seen = Counter()
+
+    @settings(max_examples=300, **SETTINGS)
+    @given(hlsps())
+    def prop(problem):
+        levels, n = problem
+        seen["total"] += 1
+        seen["n=1"] += n == 1
+        seen["one level"] += len(levels) == 1
+        seen["no Newton step"] += solve(levels, n=n).iterations == 0
+        seen["pushed bounds"] += any(
+            lv.n_virtual > 0 for lv in solve(levels, n=n).levels)
+
+    prop()
+    t = seen["total"]
+    assert seen["n=1"] <= 0.12 * t and seen["one level"] <= 0.2 * t, seen
+    assert seen["no Newton step"] <= 0.2 * t, seen
+    assert seen["pushed bounds"] >= 0.2 * t, seen

@@ -16,7 +16,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from oracle import assert_lex_equal, level_objectives, qp_cascade
+from certificate import exact_cascade
+from oracle import assert_lex_equal, level_objectives
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 
@@ -78,7 +79,7 @@ def test_solver_example_matches_a_qp_cascade():
     res, levels = ns["res"], ns["levels"]
     assert res.status == "solved" and res.success
     n = res.x.size
-    _, f_ref = qp_cascade(levels, n)
+    _, f_ref = exact_cascade(levels, n)[:2]
     assert_lex_equal(res.f, f_ref, 1e-6, "README solver example")
     np.testing.assert_allclose(res.f, level_objectives(levels, res.x), rtol=1e-12, atol=1e-14)
     assert np.all(np.abs(res.x) <= 1.0 + 1e-12)          # the "joint limits"

@@ -3,14 +3,16 @@
 import numpy as np
 import pytest
 
-from oracle import assert_lex_equal, level_objectives, qp_cascade, svd_cascade
+from certificate import exact_cascade
+from oracle import assert_lex_equal, level_objectives, svd_cascade
 from solver import Level, Options, solve
+from test_properties import check_result
 
 METHODS = ["auto", "nf", "ls", "snf"]
 
 
 def check(levels, n, methods=METHODS, rtol=1e-6, oracle="qp"):
-    _, f_ref = (qp_cascade if oracle == "qp" else svd_cascade)(levels, n)
+    _, f_ref = (exact_cascade(levels, n)[:2] if oracle == "qp" else svd_cascade(levels, n))
     for m in methods:
         res = solve(levels, method=m, n=n)
         assert np.all(np.isfinite(res.x))
@@ -153,10 +155,11 @@ def test_paper_method_on_push_problems_reports_honestly():
     n = 12
     for seed in range(3):
         levels = push_problem(n, 4, seed)
-        _, f_ref = qp_cascade(levels, n)
+        _, f_ref = exact_cascade(levels, n)[:2]
         res = solve(levels, options=Options(polish=False), n=n)
         assert_lex_equal(res.f, f_ref, 1e-6)
-        assert res.success == all(lv.status != "max_iter" for lv in res.levels)
+        # every level it reports converged passes the independent KKT certificate
+        check_result(levels, res, f"paper method, seed {seed}", vtol=1e-6)
 
 
 def test_iteration_cap_gives_honest_status():

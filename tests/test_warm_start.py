@@ -11,10 +11,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from oracle import assert_lex_equal, qp_cascade
+from certificate import NotCertified, exact_cascade, lex_equal
+from hlsp_strategies import SETTINGS, hlsps
+from oracle import assert_lex_equal
 from solver import Level, Options, WarmStart, solve
 from solver.io import read_case, read_solution
-from test_properties import SETTINGS, hlsps, lex_compare
+from test_properties import check_result
 
 DATA = Path(__file__).parent / "data"
 CASES = sorted(p.name[: -len(".hlsp.txt")] for p in DATA.glob("*.hlsp.txt"))
@@ -133,25 +135,41 @@ def test_record_names_the_rows_that_acted():
     assert again.iterations == 0 and np.allclose(again.x, [1.0, 0.5])
 
 
-@settings(max_examples=400, **SETTINGS)
-@given(hlsps(), st.integers(0, 2**32 - 1), st.sampled_from([1e-6, 1e-3, 1e-1]))
-def test_warm_start_never_changes_the_answer(problem, seed, scale):
-    """Warm-started from a nearby problem's record, a solve that succeeds is never
-    lexicographically worse than a DAQP cascade, nor different from the cold solve."""
-    levels, n = problem
-    before = solve(perturbed(levels, np.random.default_rng(seed), scale), n=n)
-    warm = solve(levels, n=n, warm_start=before.warm_start)
-    cold = solve(levels, n=n)
-    assert np.all(np.isfinite(warm.x))
-    if not (warm.success and cold.success):
-        return
-    # objectives below 1e-10 tie: rows of norm up to 1e3 leave residuals of 1e-6 after a
-    # cold solve where the warm start's vertex gives an exact 0 (3000-example run)
-    floor = 1e-10
-    assert lex_compare(np.maximum(warm.f, floor), np.maximum(cold.f, floor), 1e-5, 1e-5) == 0, (
-        warm.f, cold.f)
-    try:
-        _, f_ref = qp_cascade(levels, n)
-    except RuntimeError:
-        return  # the oracle gave up; nothing to compare against
-    assert lex_compare(warm.f, f_ref, 1e-5) <= 0, (warm.f, f_ref)  # as in test_properties
+def test_warm_start_never_changes_the_answer():
+    """Warm-started from a nearby problem's record, every solve is finite and KKT-certified
+    where it reports success, and ties with the cold solve and with an exact cascade on
+    every level. What cannot be compared is counted and must be rare."""
+    from collections import Counter
+    stats = Counter()
+
+    @settings(max_examples=200, **SETTINGS)
+    @given(hlsps(), st.integers(0, 2**32 - 1), st.sampled_from([1e-6, 1e-3, 1e-1]),
+           st.sampled_from(["auto", "nf", "ls", "snf"]))
+    def prop(problem, seed, scale, method):
+        levels, n = problem
+        stats["total"] += 1
+        vtol = 1e-7 if method == "snf" else 1e-8
+        before = solve(perturbed(levels, np.random.default_rng(seed), scale), method=method, n=n)
+        warm = solve(levels, method=method, n=n, warm_start=before.warm_start)
+        cold = solve(levels, method=method, n=n)
+        check_result(levels, warm, f"{method} warm", vtol)
+        check_result(levels, cold, f"{method} cold", vtol)
+        if not (warm.success and cold.success):
+            stats["capped"] += 1
+            return
+        # objectives below 1e-10 tie: rows of norm up to 1e3 leave residuals of 1e-6 after
+        # a cold solve where the warm start's vertex gives an exact 0
+        bad = lex_equal(warm.f, cold.f, 1e-5, floor=1e-10)
+        assert bad is None, (f"{method}: warm and cold differ at level {bad + 1}", warm.f, cold.f)
+        try:
+            _, f_ref, _ = exact_cascade(levels, n, guesses=((f"NIPM-{method} cold", cold.x),))
+        except NotCertified:
+            stats["no certified reference"] += 1
+            return
+        bad = lex_equal(warm.f, f_ref, 1e-5)
+        assert bad is None, (f"{method}: level {bad + 1} vs the exact cascade", warm.f, f_ref)
+
+    prop()
+    assert stats["total"] >= 150, stats
+    assert stats["capped"] <= 0.03 * stats["total"], stats
+    assert stats["no certified reference"] <= 0.01 * stats["total"], stats
