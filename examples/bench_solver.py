@@ -32,8 +32,8 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 import peers  # noqa: E402
-from common import (SOLVER_COLORS, daqp_label, json_path, legend_outside, parser,  # noqa: E402
-                    peer_versions, pyplot, save, versions_line, write_json)
+from common import (SOLVER_COLORS, daqp_label, legend_outside, parser,  # noqa: E402
+                    pyplot, save, versions_line, write_outputs)
 from solver import single_blas_thread, solve  # noqa: E402
 from solver.io import read_case, read_solution  # noqa: E402
 
@@ -148,14 +148,8 @@ def main(argv=None):
     print("levels that reached the iteration cap:", sum(r["cap_reached"] for r in rows))
     if have_cascade or have_daqp:
         print(versions_line())
-    versions = peer_versions()
-    data = {"machine": os.uname().machine, "daqp_version": versions["daqp"],
-            "peer_versions": versions, "rows": rows}
-    print(f"wrote {write_json(json_path(args), data)}")
-    if not args.no_plot and rows:
-        png = plot(Path(args.out) / "bench_solver.png", rows)
-        if png is not None:
-            print(f"wrote {png}")
+    write_outputs(args, {"machine": os.uname().machine, "rows": rows}, "bench_solver.png",
+                  lambda path, r: plot(path, r) if r else None, rows)
 
 
 def plot(path: Path, rows: list[dict]) -> Path | None:

@@ -166,3 +166,15 @@ def save(fig, path: str | os.PathLike, plt, dpi: int = 90) -> Path:
     fig.savefig(path, dpi=dpi, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def write_outputs(args: argparse.Namespace, data: dict, png_name: str, plot, *plot_args) -> None:
+    """Write the JSON (with the peers' versions) and, unless ``--no-plot``, the figure
+    ``plot(OUT/png_name, *plot_args)``; print what was written."""
+    versions = peer_versions()
+    data = {**data, "daqp_version": versions["daqp"], "peer_versions": versions}
+    print(f"wrote {write_json(json_path(args), data)}")
+    if not args.no_plot:
+        png = plot(Path(args.out) / png_name, *plot_args)
+        if png is not None:
+            print(f"wrote {png}")

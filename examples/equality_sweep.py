@@ -22,8 +22,8 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 import peers  # noqa: E402
-from common import (daqp_label, json_path, legend_outside, parser, peer_versions,  # noqa: E402
-                    pyplot, save, versions_line, write_json)
+from common import (daqp_label, legend_outside, parser,  # noqa: E402
+                    pyplot, save, versions_line, write_outputs)
 from solver import Level, single_blas_thread, solve  # noqa: E402
 
 N = 60
@@ -106,13 +106,7 @@ def main(argv=None) -> None:
           f"median {np.median(nf_vs_snf):.2f}, max {max(nf_vs_snf):.2f}")
     if with_cascade or with_daqp:
         print(versions_line())
-    versions = peer_versions()
-    data = {"n": N, "rows": rows, "daqp_version": versions["daqp"], "peer_versions": versions}
-    print(f"wrote {write_json(json_path(args), data)}")
-    if not args.no_plot:
-        png = plot(Path(args.out) / "equality_sweep.png", rows)
-        if png is not None:
-            print(f"wrote {png}")
+    write_outputs(args, {"n": N, "rows": rows}, "equality_sweep.png", plot, rows)
 
 
 def plot(path: Path, rows: list[dict]) -> Path | None:
