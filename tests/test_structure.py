@@ -6,7 +6,7 @@ import pytest
 from certificate import exact_cascade
 from oracle import assert_lex_equal, level_objectives, svd_cascade
 from solver import Level, Options, solve
-from test_properties import check_result
+from test_properties import check_result, value_tolerance
 
 METHODS = ["auto", "nf", "ls", "snf"]
 
@@ -159,7 +159,7 @@ def test_paper_method_on_push_problems_reports_honestly():
         res = solve(levels, options=Options(polish=False), n=n)
         assert_lex_equal(res.f, f_ref, 1e-6)
         # every level it reports converged passes the independent KKT certificate
-        check_result(levels, res, f"paper method, seed {seed}", vtol=1e-6)
+        check_result(levels, res, f"paper method, seed {seed}", vtol=value_tolerance("auto", "paper"))
 
 
 def test_iteration_cap_gives_honest_status():
