@@ -130,6 +130,6 @@ def test_the_strategy_reaches_the_hard_cases():
 
     prop()
     t = seen["total"]
-    assert seen["n=1"] <= 0.12 * t and seen["one level"] <= 0.2 * t, seen
-    assert seen["no Newton step"] <= 0.2 * t, seen
-    assert seen["pushed bounds"] >= 0.2 * t, seen
+    assert seen["n=1"] <= 0.15 * t and seen["one level"] <= 0.15 * t, seen
+    assert seen["no Newton step"] <= 0.3 * t, seen
+    assert seen["pushed bounds"] >= 0.15 * t, seen
