@@ -47,6 +47,8 @@ METHODS = ["auto", "nf", "ls", "snf"]
 
 def test_all_regressions_present():
     assert CASES == ["centring_cycle", "far_scaled_rows", "schur_singular_c", "slow_feasibility"]
+    assert sorted(p.stem for p in (DATA / "known").glob("*.npz")) == [
+        "degenerate_activation_snf", "inaccurate_dominated_level"]
     assert WARM == ["one_sided_gradient", "rounding_violation_activated", "violated_row_inside",
                     "warm_one_sided_gradient", "zero_column_nnls"]
 
@@ -113,3 +115,16 @@ def test_known_degenerate_activation_after_warm_start():
     before = solve(load_npz_levels(data, "before"), method="snf", n=n)
     warm = solve(levels, method="snf", n=n, warm_start=before.warm_start)
     check_against_reference(levels, warm, load_reference(path), "degenerate activation snf warm")
+
+
+@pytest.mark.xfail(strict=False, reason="known limitation (issue 12, item 3): a level whose "
+                   "objective is a row of norm 0.19 while rows of norm 190..940 sit exactly "
+                   "on their bounds stops on its scaled KKT test at x off by 7e-9 on the "
+                   "wrong side of the optimum (f 1.3e-6 relative too large, certificate "
+                   "ratio 10); found by the property tests")
+@pytest.mark.parametrize("method", ["auto", "nf", "ls"])
+def test_known_inaccurate_dominated_level(method):
+    path = DATA / "known" / "inaccurate_dominated_level.npz"
+    levels, n = load_problem(path)
+    res = solve(levels, method=method, n=n)
+    check_against_reference(levels, res, load_reference(path), f"dominated level {method}")

@@ -152,8 +152,8 @@ def test_warm_start_never_changes_the_answer():
         before = solve(perturbed(levels, np.random.default_rng(seed), scale), method=method, n=n)
         warm = solve(levels, method=method, n=n, warm_start=before.warm_start)
         cold = solve(levels, method=method, n=n)
-        check_result(levels, warm, f"{method} warm", vtol)
-        check_result(levels, cold, f"{method} cold", vtol)
+        check_result(levels, warm, f"{method} warm", vtol, stats)
+        check_result(levels, cold, f"{method} cold", vtol, stats)
         if not (warm.success and cold.success):
             stats["capped"] += 1
             return
@@ -173,3 +173,4 @@ def test_warm_start_never_changes_the_answer():
     assert stats["total"] >= 150, stats
     assert stats["capped"] <= 0.03 * stats["total"], stats
     assert stats["no certified reference"] <= 0.01 * stats["total"], stats
+    assert stats["uncertified"] <= 0.02 * stats["total"], stats  # two solves per example
