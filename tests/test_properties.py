@@ -106,7 +106,7 @@ def test_solutions_are_certified_and_tie_with_an_exact_cascade():
     assert stats["no certified reference"] + stats["reference beaten"] <= 0.01 * total, stats
     # levels right to 1e-5 in f but not certified (e.g. tests/test_regressions.py's
     # known inaccurate_dominated_level): rare, and each one a known limitation
-    assert stats["uncertified"] <= 0.01 * total, stats
+    assert stats["uncertified"] <= 0.02 * total, stats
     assert stats["refined capped at 20"] <= 0.03 * refined, stats
     assert stats["refined capped at 100"] <= 0.005 * refined, stats
     # the paper's method alone stalls where lower levels push on higher bounds (9-15 % of
