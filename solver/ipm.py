@@ -247,6 +247,23 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
             r_eq += alpha * (E @ dz)
         r += alpha * t
         wl += alpha * dwl
+    if mi == 0 and me and iterations and linear.name != "ls":
+        # a level of equalities alone: its Newton step is one regularised normal-equations
+        # solve, biased by the regularisation (on a consistent level the residual stays
+        # at ~reg |e|, which the gradient test accepts: f = 4e-22 with nf and 4e-18 with
+        # snf on the LIPM dynamics, exact 1e-31). Iterative refinement with the same
+        # factorisation removes the bias; a step that does not lower the residual (an
+        # inconsistent level at its optimum) is not taken.
+        no_rows = np.zeros(0)
+        for _ in range(2):
+            if has_fixed:
+                linear.drift = fixed @ z
+            dz = linear.solve(r_eq, no_rows, no_rows)
+            r_new = r_eq + E @ dz
+            if not (np.isfinite(dz).all() and r_new @ r_new < 0.5 * (r_eq @ r_eq)):
+                break
+            z += dz
+            r_eq = r_new
     if not converged and ne < mi:
         # an unconverged iterate may still violate hard rows (infeasible start):
         # shorten the step so that no higher level ends worse than it started

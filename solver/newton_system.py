@@ -144,6 +144,14 @@ class SchurForm:
     act; a tiny diagonal regularisation (at least ``1e-10``) covers directions
     nobody constrains. With only the diagonal term the two factorisations amplify
     rounding by its inverse and the active rows drift (found by the property tests).
+
+    As the weights of the saturated hard rows grow (``lam / w`` up to ``1e9``), ``C``
+    and the Schur complement become ill-conditioned and the step keeps
+    ``A_act dx = -drift`` only to ``cond * eps |dx|`` (``3e-8`` on the LIPM walking
+    MPC, where the drift term then no longer catches up): every step is therefore
+    finished by the minimum-norm correction of that residual through an orthonormal
+    basis of the active rows (one QR per level; those rows are independent and
+    normalised, so it is well conditioned).
     """
 
     name = "snf"
@@ -160,6 +168,8 @@ class SchurForm:
             AtA = self.A_act.T @ self.A_act
             self.rho = max(1.0, float(np.max(np.diag(self.C.EtE), initial=0.0)))
             self.C.EtE = self.C.EtE + self.rho * AtA
+            # A_act^T = Q R: the correction of a residual c of A_act dx is Q R^{-T} c
+            self.Qa, self.Ra = np.linalg.qr(self.A_act.T)
 
     def factor(self, d: np.ndarray) -> None:
         self.C.factor(d)
@@ -186,4 +196,8 @@ class SchurForm:
         u = self.C.solve_many(r1[:, None])[:, 0]  # C^{-1} r1
         rhs = -(self.A_act @ u + self.drift) / self.ss
         dl, info = lapack.dpotrs(self.S, rhs, lower=0)
-        return u + self.Y @ (dl / self.ss)
+        dx = u + self.Y @ (dl / self.ss)
+        # what the two factorisations left of A_act dx = -drift, removed exactly
+        c = -self.drift - self.A_act @ dx
+        dx += self.Qa @ upper_solve(self.Ra, c, trans=True)
+        return dx

@@ -51,6 +51,7 @@ class NullspaceSubspace:
         self.keep_stages = keep_stages
         self.stages: list[_Stage] = []
         self._n_scale = 1.0  # max(1, max |N_ij|), for the projection noise level
+        self._n_cols = np.ones(n)  # column norms of N, for the projection noise level
         self._nf = NormalForm(options.regularization)
         self._ls = LeastSquaresForm(options.rank_tol)
 
@@ -70,6 +71,13 @@ class NullspaceSubspace:
 
         A row in the span of the active rows projects to rounding noise; left in,
         the equilibrated Newton system would amplify that noise into huge steps.
+        The same holds for a column: a remaining direction ``N e_j`` that no row sees
+        (orthogonal to all of them, e.g. the last input of an MPC horizon for rows on
+        the states before it) projects to rounding noise, not to zero; the Jacobi
+        equilibration of NIPM-nf would scale that noise column up to a unit one and
+        the step along it to ``1/noise``, and ``x += N dz`` would carry the rounding
+        of ``A_active N`` (``eps |dz|``) into the higher levels. Such columns become
+        exactly zero, so the regularisation keeps the step along them at zero.
         ``norms`` are the rows' norms (computed when not given); ``out`` receives
         the result.
         """
@@ -77,8 +85,12 @@ class NullspaceSubspace:
         if P.shape[0] and P.shape[1] and self.N.shape[1] < self.N.shape[0]:
             if norms is None:
                 norms = np.sqrt(np.einsum("ij,ij->i", M, M))
-            noise = NOISE * self._n_scale * np.asarray(norms)
+            norms = np.asarray(norms)
+            noise = NOISE * self._n_scale * norms
             P[np.sqrt(np.einsum("ij,ij->i", P, P)) <= noise] = 0.0
+            # entries of column j are bounded by |M_i| |N e_j|: rounding noise below that
+            col_noise = NOISE * float(norms.max(initial=0.0)) * self._n_cols
+            P[:, np.sqrt(np.einsum("ij,ij->j", P, P)) <= col_noise] = 0.0
         return P
 
     def lift(self, z: np.ndarray) -> np.ndarray:
@@ -106,6 +118,7 @@ class NullspaceSubspace:
             self.stages.append(_Stage(ns, rows, owner, self.N))
         self.N = self.N @ ns.Z
         self._n_scale = max(1.0, float(np.abs(self.N).max(initial=0.0)))
+        self._n_cols = np.sqrt(np.einsum("ij,ij->j", self.N, self.N))  # |N e_j|
 
     def active_multipliers(self, y: np.ndarray):
         """Multipliers of the active rows for the gradient share ``y`` (recursion (A4)).

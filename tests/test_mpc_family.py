@@ -1,12 +1,9 @@
-"""Issue 12.1 (open): the LIPM walking MPC hierarchy (``tests/mpc_family.py``) must keep level 1.
-
-The reproduction and its diagnosis have landed; the fix has not (it is the next step of
-issue 12), so the failing methods are non-strict xfails that run and report.
+"""Issue 12.1: the LIPM walking MPC hierarchy (``tests/mpc_family.py``) keeps level 1.
 
 Level 1 is the initial state and the dynamics (51 consistent equality rows), level 2
-the ZMP support intervals, level 3 tracking, level 4 an input regularisation. Today
-NIPM-nf (and ``auto``, which picks nf on level 2 by rule (28): n_r = 16 against
-32 one-sided rows) moved ``x`` off level 1 to ``f_1 = 1e-6..3e-2`` on every instance:
+the ZMP support intervals, level 3 tracking, level 4 an input regularisation. Before
+the fix NIPM-nf (and ``auto``, which picks nf on level 2 by rule (28): n_r = 16 against
+32 one-sided rows) moved ``x`` off level 1 to ``f_1 = 3e-7..3e-2`` on every instance:
 the column of the last input ``u_15`` in the projected level-2 rows is rounding noise
 (no ZMP row before the end of the horizon sees it), the Jacobi equilibration scaled it
 up to a unit column and the step along it to ``~1e16``, and ``x += N dz`` carried
@@ -64,10 +61,7 @@ def test_family_shape():
 @pytest.mark.parametrize("opt", list(OPTIONS), ids=str)
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("seed", SEEDS)
-def test_level_one_kept_and_levels_tie(seed, method, opt, request):
-    if method != "ls":
-        request.applymarker(pytest.mark.xfail(strict=False, reason="issue 12.1, open: "
-                                              "nf/auto/snf move x off level 1 on this family"))
+def test_level_one_kept_and_levels_tie(seed, method, opt):
     levels = instance(seed)
     res = solve(levels, method=method, options=OPTIONS[opt])
     assert np.all(np.isfinite(res.x))
@@ -81,8 +75,6 @@ def test_level_one_kept_and_levels_tie(seed, method, opt, request):
             f"{method}/{opt} seed {seed}: level {k + 1} f = {lv.f:.10g}, exact {f_ref[k]:.10g}")
 
 
-@pytest.mark.xfail(strict=False, reason="issue 12.1/12.2, open: some levels of seeds 1 and 3 "
-                   "stop at the cap today")
 @pytest.mark.parametrize("seed", SEEDS)
 def test_default_solves_converge(seed):
     """At the default cap every method certifies every level of the family."""
@@ -91,7 +83,6 @@ def test_default_solves_converge(seed):
         assert res.status == "solved", (method, res.message)
 
 
-@pytest.mark.xfail(strict=False, reason="issue 12.1, open: the projection keeps the noise column")
 def test_direction_no_row_sees_projects_to_exact_zero():
     """The cause: on level 1's nullspace, the direction of the last input ``u_15`` is seen
     by no ZMP row (they stop at ``x_15``). ``G N`` holds rounding noise there (~1e-17),
