@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from oracle import _blocks, level_objectives, qp_cascade
+from oracle import _blocks, level_objectives, qp_cascade, svd_nullspace_cascade
 from solver import Level
 
 __all__ = ["LevelCertificate", "certify", "certified", "exact_cascade", "lex_equal",
@@ -160,24 +160,6 @@ def _equality_hierarchy(levels, x, n, tol):
     return out
 
 
-def _svd_cascade(eq_levels, n, rcond):
-    x = np.zeros(n)
-    N = np.eye(n)
-    for E, e in eq_levels:
-        if N.shape[1] == 0 or E.shape[0] == 0:
-            continue
-        EN = E @ N
-        U, S, Vt = np.linalg.svd(EN, full_matrices=True)
-        # rank relative to the rows themselves: rows that lie in the span of the levels
-        # above leave only rounding in E N, which must not count as a direction
-        rank = int(np.sum(S > rcond * max(float(np.abs(E).max(initial=0.0)), 1e-300)))
-        if rank:
-            z = Vt[:rank].T @ ((U[:, :rank].T @ (e - E @ x)) / S[:rank])
-            x = x + N @ z
-        N = N @ Vt[rank:].T
-    return x
-
-
 def exact_cascade(levels: list[Level], n: int,
                   guesses: tuple[tuple[str, np.ndarray], ...] = ()) -> tuple[np.ndarray, np.ndarray, str]:
     """Certified lexicographic optimum; returns ``(x, f, provenance)``.
@@ -208,7 +190,7 @@ def exact_cascade(levels: list[Level], n: int,
             for rcond in (1e-10, 1e-8, 1e-12):
                 x = x0
                 for rounds in range(1, 4):
-                    x = _svd_cascade(_equality_hierarchy(levels, x, n, tol), n, rcond)
+                    x = svd_nullspace_cascade(_equality_hierarchy(levels, x, n, tol), n, rcond)
                     if not np.all(np.isfinite(x)) or np.linalg.norm(x) > 1e6 * (1 + np.linalg.norm(x0)):
                         break  # a null direction taken for a direction: not an answer
                     if certified(levels, x):

@@ -141,21 +141,33 @@ def qp_cascade(levels: list[Level], n: int, feas_slack: float = 1e-12, qp: str =
     return x, np.array(f)
 
 
-def svd_cascade(levels: list[Level], n: int, rcond: float = 1e-10):
-    """Equality-only hierarchy by SVD nullspaces; returns ``(x, f)``."""
+def svd_nullspace_cascade(eq_levels, n: int, rcond: float = 1e-10) -> np.ndarray:
+    """Minimum-norm lexicographic solution of equality levels ``[(E, e), ...]`` by SVD
+    nullspaces. The rank of ``E N`` is taken relative to ``E`` itself: rows in the span of
+    the levels above leave only rounding in ``E N``, which must not count as a direction."""
     x = np.zeros(n)
     N = np.eye(n)
-    for lvl in levels:
-        E, e, A, lo, up = _blocks(lvl, n)
-        assert A.shape[0] == 0, "svd_cascade handles equality rows only"
+    for E, e in eq_levels:
         if N.shape[1] == 0 or E.shape[0] == 0:
             continue
         EN = E @ N
-        z = np.linalg.lstsq(EN, e - E @ x, rcond=rcond)[0]
-        x = x + N @ z
-        U, S, Vt = np.linalg.svd(EN)
-        rank = int(np.sum(S > rcond * max(S[0], 1e-300))) if S.size else 0
+        U, S, Vt = np.linalg.svd(EN, full_matrices=True)
+        rank = int(np.sum(S > rcond * max(float(np.abs(E).max(initial=0.0)), 1e-300)))
+        if rank:
+            z = Vt[:rank].T @ ((U[:, :rank].T @ (e - E @ x)) / S[:rank])
+            x = x + N @ z
         N = N @ Vt[rank:].T
+    return x
+
+
+def svd_cascade(levels: list[Level], n: int, rcond: float = 1e-10):
+    """Equality-only hierarchy by SVD nullspaces; returns ``(x, f)``."""
+    eq_levels = []
+    for lvl in levels:
+        E, e, A, lo, up = _blocks(lvl, n)
+        assert A.shape[0] == 0, "svd_cascade handles equality rows only"
+        eq_levels.append((E, e))
+    x = svd_nullspace_cascade(eq_levels, n, rcond)
     return x, level_objectives(levels, x)
 
 
