@@ -82,6 +82,9 @@ Retract = Callable[[np.ndarray, np.ndarray], np.ndarray]
 CHANGE_RTOL = 1e-9
 #: second-order corrections tried on a poor step before it is rejected
 SOC_STEPS = 2
+#: minimum-norm corrections of the levels above the last tried when converge mode stops
+#: without convergence
+RESTORE_STEPS = 3
 
 
 class UnmetLevelWarning(UserWarning):
@@ -697,7 +700,9 @@ def solve_sequential(linearize: Linearize, retract: Retract, u0: np.ndarray, nx:
     rejected otherwise; a corrected step keeps the radius, a poor one shrinks it
     (from the step's length when that is shorter), a good one that reached it grows
     it. Steps whose changes are all at rounding level are taken without touching the
-    radius, so that it cannot collapse at an optimum. Runs with one BLAS thread (see
+    radius, so that it cannot collapse at an optimum. A stop without convergence first
+    repairs the levels above the last that the last step left off their optimal sets
+    (:func:`_restore_higher_levels`). Runs with one BLAS thread (see
     :mod:`solver.threads`).
     """
     tr = converge_trust_region(trust_region)
@@ -808,6 +813,14 @@ def solve_sequential(linearize: Linearize, retract: Retract, u0: np.ndarray, nx:
             status = "radius_collapsed"
             break
         radius = radius_new
+    if status != "converged":
+        # the last accepted step may have left the curved optimal sets of higher levels
+        # (drift the next linearisation would repair): repair it before returning
+        restored = _restore_higher_levels(levels, f, last, retract, u, nx, radius, method, options,
+                                          scale, linearize, newton, tol)
+        corrections += restored[3]
+        if restored[3]:
+            u, levels, f = restored[:3]
     log.debug("S-HLSP %s after %d iterations", status, len(history))
     names = [lvl.name or f"level {k + 1}" for k, lvl in enumerate(levels)]
     unmet = _unmet_levels(names, f, last, tol) if status != "converged" else []
@@ -867,9 +880,56 @@ def _second_order_correction(levels_new, k_dec, retract, u_new, nx, radius, meth
     return u_c, levels_c, level_objectives_at_zero(levels_c)
 
 
+def _restore_higher_levels(levels, f, last, retract, u, nx, radius, method, options, scale,
+                           linearize, newton, tol, rounds: int = RESTORE_STEPS):
+    """Bring the levels above the last back onto their (curved) optimal sets at exit.
+
+    A stop without convergence returns the last accepted point, whose step may have
+    drifted off the optimal sets of higher levels by higher-order terms (a loss the
+    ratio test tolerates because the next linearisation repairs it). Up to ``rounds``
+    minimum-norm corrections (:func:`_second_order_correction` of the levels down to
+    the lowest one left unmet, see :func:`_unmet_levels`) repair it; the point returned
+    is the lexicographically best of those (the levels above the last compared).
+
+    Returns ``(u, levels, f, corrections_tried)``.
+    """
+    tried = 0
+    p = len(f)
+    best = (u, levels, f)
+    for _ in range(rounds):
+        unmet = _unmet_indices(f, last, tol)
+        if not unmet:
+            break
+        k = unmet[-1]         # restore the levels down to the lowest one left unmet
+        corrected = _second_order_correction(levels, k, retract, u, nx, radius, method,
+                                             options, scale, linearize, newton)
+        tried += 1
+        if corrected is None:
+            break
+        u, levels, f = corrected
+        if _lexicographically_better(f[:p - 1], best[2][:p - 1], atol=1e-2 * tol * tol):
+            best = (u, levels, f)
+    return (*best, tried)
+
+
+def _lexicographically_better(f_new: np.ndarray, f_old: np.ndarray,
+                              rtol: float = CHANGE_RTOL, atol: float = 0.0) -> bool:
+    """``f_new`` improves on ``f_old``: better at the first level that changed by more
+    than ``rtol |f_old| + atol``."""
+    scale = rtol * np.abs(f_old) + atol
+    for a, b, s in zip(f_new, f_old, scale):
+        if abs(a - b) > s:
+            return bool(a < b)
+    return False
+
+
 def _unmet_levels(names, f, last: _Step | None, tol: float) -> list[str]:
     """Levels above the last one whose residual is significant though predicted meetable."""
+    return [names[k] for k in _unmet_indices(f, last, tol)]
+
+
+def _unmet_indices(f, last: _Step | None, tol: float) -> list[int]:
+    """Indices of the levels :func:`_unmet_levels` names."""
     if last is None:
         return []
-    return [names[k] for k in range(len(f) - 1)
-            if f[k] > tol * tol and last.f_pred[k] <= 1e-3 * f[k]]
+    return [k for k in range(len(f) - 1) if f[k] > tol * tol and last.f_pred[k] <= 1e-3 * f[k]]

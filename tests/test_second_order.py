@@ -215,15 +215,14 @@ def test_restarting_at_an_optimum_stops_at_once_without_shrinking_the_radius():
 
 # ----------------------------------------------------------------------------- floating base
 
-def test_floating_base_out_of_reach_converges_to_a_lexicographic_optimum():
+@pytest.fixture(scope="module")
+def floating_base():
     """Pinocchio's sample humanoid (free flyer): joint limits > both feet fixed > CoM in
-    the feet's area > right hand at an out-of-reach target > posture. Converged, and an
-    IPOPT cascade (unit quaternion and feet as hard constraints) started at the answer,
-    within 0.05 of it, improves neither the hand (1e-6 m) nor the levels above."""
+    the feet's area > right hand at an out-of-reach target > posture."""
     import sys
     sys.path.insert(0, str(ROOT / "examples"))
     from humanoid_common import load_humanoid, support_box
-    from hlsp_model.robot import frame_pose_task, frame_position_task, orientation_error
+    from hlsp_model.robot import frame_pose_task, frame_position_task
 
     hum = load_humanoid("sample")           # the humanoid scenarios' setup, soles at z = 0
     robot, q0 = hum.robot, hum.q0
@@ -242,7 +241,32 @@ def test_floating_base_out_of_reach_converges_to_a_lexicographic_optimum():
     h.add_level(hm.bounded(com_lo, robot.com(q)[:2], com_hi), name="CoM")
     h.add_level(frame_position_task(robot, q, hand, goal), name="right hand")
     h.add_level(robot.configuration_error(q, q0) == 0, name="posture")
-    prob = h.compile(codegen=False)
+    return hum, h.compile(codegen=False), goal, (com_lo, com_hi)
+
+
+@pytest.mark.parametrize("max_iter", [6, 15])
+def test_floating_base_stopped_early_keeps_the_higher_levels(floating_base, max_iter):
+    """Stopped by max_iter far from convergence (the last step drifted off the feet's
+    curved constraint set, by up to 1e-2 at the CoM before the repair at exit): the
+    returned point still holds the feet and the CoM, and no level is reported unmet."""
+    hum, prob, goal, _ = floating_base
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UnmetLevelWarning)
+        res = prob.solve(hum.q0, None, max_iter=max_iter)
+    assert res.status == "max_iter" and res.unmet == []
+    assert res.levels[1].residual_norm < 1e-8 and res.levels[2].residual_norm < 1e-8
+
+
+def test_floating_base_out_of_reach_converges_to_a_lexicographic_optimum(floating_base):
+    """Converged, and an IPOPT cascade (unit quaternion and feet as hard constraints)
+    started at the answer, within 0.05 of it, improves neither the hand (1e-6 m) nor
+    the levels above."""
+    from hlsp_model.robot import orientation_error
+
+    hum, prob, goal, (com_lo, com_hi) = floating_base
+    robot, q0, placement = hum.robot, hum.q0, hum.placement
+    feet, hand = (hum.left_foot, hum.right_foot), hum.right_hand
+    lo, hi = robot.lower_position_limit, robot.upper_position_limit
     # 96 iterations with the numpy solver, 159 with the compiled warm path: the HLSPs on
     # the way are ill-conditioned (Newton curvatures down to 1e-4), so answers that agree
     # to 1e-9 in f but 2 % in x send the iteration along another path to the same optimum
