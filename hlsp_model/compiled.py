@@ -19,6 +19,8 @@ import casadi as ca
 import numpy as np
 
 from solver import Level
+from solver.jit_packed import pack_stacked
+from solver.packed import PackedLevels, compiled_glue
 
 from .codegen import CompiledFunction, compile_function
 from .stacked import Curvature, LevelLayout, Stack, build_curvature, build_stack
@@ -141,6 +143,7 @@ class CompiledHierarchy:
         self._bound_templates = [
             (np.full(self.nx, -np.inf), np.full(self.nx, np.inf)) if lay.n_bounds else None
             for lay in st.levels]
+        self._packing = _Packing(st, self.nx)
         self._curvature: Curvature | None = None
         self._curvature_eval: _Evaluator | None = None
         self.curvature_codegen: CompiledFunction | None = None
@@ -264,6 +267,24 @@ class CompiledHierarchy:
             NaN produced by the evaluation (naming the level and row).
         """
         return self._levels(self.evaluate(u, params))
+
+    def linearize_packed(self, u: Any, params: Mapping[str, Any] | None = None) -> PackedLevels:
+        """:meth:`linearize` as :class:`solver.packed.PackedLevels` (the compiled
+        core's layout, a sequence of the same levels): what the real-time controller
+        uses."""
+        self._set_params(params)
+        return self._linearize_stacked(u)
+
+    def _linearize_stacked(self, u: Any, stacked: np.ndarray | None = None) -> PackedLevels:
+        """:meth:`linearize_packed` with the parameters already set (or given stacked)."""
+        self._set_u(u)
+        if stacked is not None:
+            self._p[:] = stacked
+        out = self._eval()
+        packed = self._packing(out)
+        if packed is None:
+            self._raise_non_finite(out)
+        return packed
 
     def _levels(self, out: np.ndarray) -> list[Level]:
         st = self._stack
@@ -447,15 +468,7 @@ class CompiledHierarchy:
 
     def _objectives_stacked(self, u: Any, stacked: np.ndarray) -> np.ndarray:
         """:meth:`objectives` with the parameters given as a stacked vector."""
-        from solver.sequential import level_objectives_at_zero
-
-        self._set_u(u)
-        self._p[:] = stacked
-        out = self._eval().copy()
-        st = self._stack
-        if not np.isfinite(out[:st.n_finite]).all() or np.isnan(out[st.n_finite:]).any():
-            self._raise_non_finite(out)
-        return level_objectives_at_zero(self._levels(out))
+        return self._linearize_stacked(u, stacked).objectives_at_zero()
 
     # ------------------------------------------------------------------ S-HLSP
 
@@ -555,3 +568,60 @@ class CompiledHierarchy:
         st = self._stack
         return (f"CompiledHierarchy(levels={len(st.levels)}, nu={self.nu}, nx={self.nx}, "
                 f"rows={st.n_rows}, backend={self.backend!r})")
+
+
+class _Packing:
+    """Index arrays that cut the stacked output into :class:`solver.packed.PackedLevels`
+    (the same rows, in the same order, as :meth:`CompiledHierarchy.linearize`)."""
+
+    def __init__(self, st, nx: int) -> None:
+        lays = st.levels
+        L = len(lays)
+        self.nx, self.n_rows, self.n_finite = nx, st.n_rows, st.n_finite
+        self.names = tuple(lay.name for lay in lays)
+        self.eq_rows = np.concatenate([np.arange(lay.eq_rows.start, lay.eq_rows.stop)
+                                       for lay in lays] + [np.zeros(0, int)]).astype(np.int64)
+        self.in_rows = np.concatenate([np.arange(lay.in_rows.start, lay.in_rows.stop)
+                                       for lay in lays] + [np.zeros(0, int)]).astype(np.int64)
+        self.eq_off = np.cumsum([0] + [lay.n_eq for lay in lays]).astype(np.int64)
+        self.in_off = np.cumsum([0] + [lay.n_in for lay in lays]).astype(np.int64)
+        first = lambda name: getattr(lays[0], name).start if L else 0  # noqa: E731
+        self.b_eq = slice(first("b_eq"), first("b_eq") + int(self.eq_off[-1]))
+        self.lb = slice(first("lb"), first("lb") + int(self.in_off[-1]))
+        self.ub = slice(first("ub"), first("ub") + int(self.in_off[-1]))
+        n_b = sum(lay.n_bounds for lay in lays)
+        self.bound_lo = slice(first("bound_lo"), first("bound_lo") + n_b)
+        self.bound_hi = slice(first("bound_hi"), first("bound_hi") + n_b)
+        self.bound_flat = np.concatenate([k * nx + lay.bound_index for k, lay in enumerate(lays)]
+                                         + [np.zeros(0, int)]).astype(np.int64)
+        self.has_x = np.array([lay.n_bounds > 0 for lay in lays], dtype=bool)
+        self.L = L
+        for k, lay in enumerate(lays):   # the blocks are contiguous in level order
+            assert lay.b_eq.start == self.b_eq.start + self.eq_off[k]
+            assert lay.lb.start == self.lb.start + self.in_off[k]
+
+    def __call__(self, out: np.ndarray) -> PackedLevels | None:
+        """The packed levels of ``out`` (copied out of it), None if a value is not
+        finite where it must be."""
+        if compiled_glue():
+            ok, A_eq, b_eq, A_in, lb, ub, x_lb, x_ub = pack_stacked(
+                out, self.n_rows, self.nx, self.eq_rows, self.in_rows, self.b_eq.start,
+                self.lb.start, self.ub.start, self.bound_lo.start, self.bound_hi.start,
+                self.bound_flat, self.L, self.n_finite)
+            if not ok:
+                return None
+            return PackedLevels(self.nx, A_eq, b_eq, self.eq_off, A_in, lb, ub, self.in_off,
+                                x_lb, x_ub, self.has_x, self.names)
+        if not np.isfinite(out[:self.n_finite]).all() or np.isnan(out[self.n_finite:]).any():
+            return None
+        out = out.copy()
+        nx = self.nx
+        jac = out[: self.n_rows * nx].reshape(self.n_rows, nx)
+        x_lb = np.full((self.L, nx), -np.inf)
+        x_ub = np.full((self.L, nx), np.inf)
+        if self.bound_flat.size:
+            x_lb.flat[self.bound_flat] = out[self.bound_lo]
+            x_ub.flat[self.bound_flat] = out[self.bound_hi]
+        return PackedLevels(nx, jac[self.eq_rows], out[self.b_eq], self.eq_off,
+                            jac[self.in_rows], out[self.lb], out[self.ub], self.in_off,
+                            x_lb, x_ub, self.has_x, self.names)

@@ -191,12 +191,14 @@ class HierarchyController:
         self.problem = problem
         self.ratio_check = ratio_check
         self._params: Mapping[str, Any] | None = None
+        self._stacked: np.ndarray | None = None
         # stacked parameters of the last step and the point it returned
         self._previous: tuple[np.ndarray, np.ndarray] | None = None
         tr = _with_scale(problem, as_trust_region(trust_region or trust_radius), trust_scale)
         curvature = (lambda u, w: problem.curvature(u, self._params, w)) if second_order \
             else None
-        self._inner = Controller(lambda u: problem.linearize(u, self._params), problem.integrate,
+        self._inner = Controller(lambda u: problem._linearize_stacked(u, self._stacked),
+                                 problem.integrate,
                                  problem.nx, tr, method=method, options=options,
                                  warm_start=warm_start, curvature=curvature,
                                  second_order=second_order)
@@ -241,7 +243,10 @@ class HierarchyController:
         prob = self.problem
         stacked = prob._stacked_params(params)
         changed, before = False, None
-        if self._previous is not None and self._inner.last is not None:
+        tr = self._inner.trust_region
+        if tr.min_radius < tr.max_radius and self._previous is not None \
+                and self._inner.last is not None:
+            # (a fixed radius needs no ratio: nothing to compare)
             old_stacked, returned = self._previous
             if not np.array_equal(old_stacked, stacked) or not np.array_equal(u, returned):
                 # new parameters (a measurement), or the caller moved the point (a shifted
@@ -249,7 +254,7 @@ class HierarchyController:
                 changed = True
                 if self.ratio_check == "evaluate":
                     before = prob._objectives_stacked(returned, old_stacked)
-        self._params = params
+        self._params, self._stacked = params, stacked
         u_next = self._inner.step(u, previous_model_objectives=before, model_changed=changed)
         self._previous = (stacked, u_next.copy())
         return u_next

@@ -19,6 +19,9 @@ __all__ = ["level_objectives_at_zero", "level_objectives_at", "predicted_objecti
 
 def level_objectives_at_zero(levels: Sequence[Level]) -> np.ndarray:
     """Objectives ``f_k`` of linearised levels at ``dx = 0`` (the nonlinear residuals)."""
+    packed = getattr(levels, "objectives_at_zero", None)   # solver.packed.PackedLevels
+    if packed is not None:
+        return packed()
     out = np.zeros(len(levels))
     for k, lvl in enumerate(levels):
         f = 0.0
@@ -51,6 +54,9 @@ def _violation_at_zero(lvl: Level) -> np.ndarray:
 def level_objectives_at(levels: Sequence[Level], dx: np.ndarray) -> np.ndarray:
     """Objectives of linearised levels at the step ``dx`` (their first-order model)."""
     dx = np.asarray(dx, dtype=float)
+    packed = getattr(levels, "objectives_at", None)        # solver.packed.PackedLevels
+    if packed is not None:
+        return packed(dx)
     out = np.zeros(len(levels))
     for k, lvl in enumerate(levels):
         f = 0.0

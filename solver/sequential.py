@@ -63,6 +63,8 @@ from .hierarchical_newton import Curvature, CurvatureWeights, HierarchicalNewton
 from .level import Level
 from .level_model import level_objectives_at, level_objectives_at_zero, predicted_objectives
 from .core import solve
+from .jit_packed import scaled_max_abs
+from .packed import PackedLevels, compiled_glue, solve_packed_levels
 from .options import Options
 from .threads import limit_blas_threads
 
@@ -337,6 +339,9 @@ def with_trust_region(levels: Sequence[Level], nx: int, radius: float,
     list of Level
         ``[trust region] + levels``, the first level's mergeable bounds moved into it.
     """
+    if type(levels) is PackedLevels:
+        return levels.with_trust_region(radius, None if scale is None
+                                        else np.asarray(scale, float)).levels()
     half = np.full(nx, float(radius)) if scale is None else radius * np.asarray(scale, float)
     lo, up = -half, half.copy()
     levels = list(levels)
@@ -382,7 +387,8 @@ class StepInfo:
     eval_time, solve_time : float
         Seconds spent linearising (with the curvature, when evaluated) and solving.
     ratio : float or None
-        Reduction ratio that decided the radius (real time: of the previous step).
+        Reduction ratio that decided the radius (real time: of the previous step;
+        None with a fixed radius, ``min_radius == max_radius``, which needs none).
     accepted : bool
         Converge mode: whether the step was taken.
     corrected : bool
@@ -428,20 +434,35 @@ class _Step:
     hit: bool
     res: object
     time: float
+    finite: bool = True
+
+
+_ONE = np.ones(1)
 
 
 def _solve_step(model, levels, own_curvature, nx, radius, method, options, f, warm_start=None,
                 scale=None) -> _Step:
     """Solve the HLSP of ``model`` (with the trust region); predict by the Taylor model."""
     t0 = time.perf_counter()
-    res = solve(with_trust_region(model, nx, radius, scale), method=method, options=options,
-                n=nx, warm_start=warm_start)
+    if type(model) is PackedLevels:    # kept packed down to the compiled core
+        res = solve_packed_levels(model.with_trust_region(radius, scale), method, options,
+                                  warm_start)
+    else:
+        res = solve(with_trust_region(model, nx, radius, scale), method=method,
+                    options=options, n=nx, warm_start=warm_start)
     dt = time.perf_counter() - t0
     dx = res.x
-    f_pred = predicted_objectives(levels, dx, own_curvature)
-    scaled = dx if scale is None else dx / scale
-    step = float(np.max(np.abs(scaled), initial=0.0))
-    return _Step(dx, f_pred, f - f_pred, step, step >= radius * (1 - 1e-6), res, dt)
+    if type(levels) is PackedLevels and not own_curvature:
+        f_pred = levels.objectives_at(dx)
+    else:
+        f_pred = predicted_objectives(levels, dx, own_curvature)
+    if compiled_glue() and dx.dtype == np.float64 and dx.ndim == 1:
+        step, finite = scaled_max_abs(dx, _ONE if scale is None else scale, scale is not None)
+    else:
+        scaled = dx if scale is None else dx / scale
+        step = float(np.max(np.abs(scaled), initial=0.0))
+        finite = bool(np.all(np.isfinite(dx)))
+    return _Step(dx, f_pred, f - f_pred, step, step >= radius * (1 - 1e-6), res, dt, finite)
 
 
 # ----------------------------------------------------------------------------- real time
@@ -545,7 +566,9 @@ class Controller:
         f = level_objectives_at_zero(levels)
         ratio = None
         skipped = False
-        if self._pending is not None:
+        tr = self.trust_region
+        if self._pending is not None and tr.min_radius < tr.max_radius:
+            # (a fixed radius needs no ratio)
             f_before, f_pred, hit = self._pending
             actual = f
             if previous_model_objectives is not None:
@@ -572,7 +595,7 @@ class Controller:
                              accepted=True, hlsp=st.res, warm_start=guess,
                              newton_levels=tuple(sorted(used)), curvature_time=t_curv,
                              ratio_skipped=skipped)
-        if not np.all(np.isfinite(st.dx)):  # pragma: no cover - the solver never returns NaN
+        if not st.finite:  # pragma: no cover - the solver never returns NaN
             raise FloatingPointError("HLSP step is not finite")
         return self.retract(u, st.dx)
 

@@ -1,0 +1,321 @@
+"""A linearised hierarchy as packed arrays: the form the compiled core takes.
+
+:class:`PackedLevels` holds every level's rows stacked (``A_eq``, ``b_eq`` with level
+offsets ``eq_off``; ``A_in``, ``lb``, ``ub`` with ``in_off``; per-level bounds ``x_lb``,
+``x_ub`` of shape ``(L, n)`` and ``has_x``), the layout of
+:func:`solver.jit_nipm.solve_packed`. It is a sequence of :class:`~solver.level.Level`
+(views into the arrays, built on first access), so that it goes wherever a list of
+levels goes; the real-time controller (:class:`solver.sequential.Controller`) keeps it
+packed from the linearisation to the compiled solve: the trust-region level is prepended
+on the arrays (:meth:`PackedLevels.with_trust_region`), the objectives at ``dx = 0`` and
+at the step are computed for all levels at once (:meth:`PackedLevels.objectives_at_zero`,
+:meth:`PackedLevels.objectives_at`), and :func:`solve_packed_levels` hands the arrays
+to the compiled core without building or validating ``Level`` objects.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Sequence
+
+import numpy as np
+
+from . import core, nipm
+from .jit_nipm import solve_packed
+from .jit_packed import objectives_packed, trust_region_packed, warm_record
+from .level import Level
+from .options import Options
+from .result import LevelResult, Result
+from .warm_start import WarmStart
+
+__all__ = ["PackedLevels", "PackedResult", "PackedWarmStart", "compiled_glue", "pack_levels",
+           "solve_packed_levels"]
+
+
+class PackedLevels(Sequence):
+    """Levels as stacked arrays (see the module docstring).
+
+    Parameters
+    ----------
+    n : int
+        Number of variables.
+    A_eq, b_eq, eq_off : numpy.ndarray
+        Equality rows of all levels, ``(m_eq, n)`` and ``(m_eq,)``, level ``k``'s in
+        ``eq_off[k]:eq_off[k + 1]``.
+    A_in, lb, ub, in_off : numpy.ndarray
+        Inequality rows, the same way.
+    x_lb, x_ub : numpy.ndarray
+        ``(L, n)`` bounds per level (``-inf`` / ``inf`` where none).
+    has_x : numpy.ndarray
+        ``(L,)`` bool: the level has bounds.
+    names : sequence of str or None
+        Level names.
+
+    The arrays must be float64 (``eq_off``, ``in_off`` int64), C-contiguous, finite
+    where :class:`~solver.level.Level` requires it; nothing is copied or checked here
+    (the compiled call checks the values, and the numpy solver, which any invalid
+    problem falls back to, names the level and field).
+    """
+
+    __slots__ = ("n", "A_eq", "b_eq", "eq_off", "A_in", "lb", "ub", "in_off", "x_lb", "x_ub",
+                 "has_x", "names", "_levels")
+
+    def __init__(self, n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
+                 names=None) -> None:
+        self.n = int(n)
+        self.A_eq, self.b_eq, self.eq_off = A_eq, b_eq, eq_off
+        self.A_in, self.lb, self.ub, self.in_off = A_in, lb, ub, in_off
+        self.x_lb, self.x_ub, self.has_x = x_lb, x_ub, has_x
+        L = len(eq_off) - 1
+        self.names = tuple(names) if names is not None else (None,) * L
+        self._levels: list[Level] | None = None
+
+    # ------------------------------------------------------------------ sequence of Level
+
+    def __len__(self) -> int:
+        return len(self.eq_off) - 1
+
+    def __getitem__(self, k):
+        return self.levels()[k]
+
+    def __iter__(self):
+        return iter(self.levels())
+
+    def levels(self) -> list[Level]:
+        """The levels as :class:`~solver.level.Level` objects (views into the arrays)."""
+        if self._levels is None:
+            out = []
+            e, i = self.eq_off.tolist(), self.in_off.tolist()
+            for k, name in enumerate(self.names):
+                lvl = Level(name=name)
+                if e[k + 1] > e[k]:
+                    lvl.A_eq, lvl.b_eq = self.A_eq[e[k]:e[k + 1]], self.b_eq[e[k]:e[k + 1]]
+                if i[k + 1] > i[k]:
+                    lvl.A_in = self.A_in[i[k]:i[k + 1]]
+                    lvl.lb, lvl.ub = self.lb[i[k]:i[k + 1]], self.ub[i[k]:i[k + 1]]
+                if self.has_x[k]:
+                    lvl.x_lb, lvl.x_ub = self.x_lb[k], self.x_ub[k]
+                out.append(lvl)
+            self._levels = out
+        return self._levels
+
+    def arrays(self) -> tuple:
+        """The arguments of :func:`solver.jit_nipm.solve_packed` after ``n``."""
+        return (self.A_eq, self.b_eq, self.eq_off, self.A_in, self.lb, self.ub, self.in_off,
+                self.x_lb, self.x_ub, self.has_x)
+
+    # ------------------------------------------------------------------ objectives
+
+    def _sums(self, sq: np.ndarray, off: np.ndarray) -> np.ndarray:
+        """Per-level sums of ``sq`` over the segments ``off`` (each summed on its own)."""
+        L = len(off) - 1
+        if sq.size == 0:
+            return np.zeros(L)
+        s = np.add.reduceat(np.append(sq, 0.0), off[:-1])
+        s[off[1:] == off[:-1]] = 0.0
+        return s
+
+    def objectives_at_zero(self) -> np.ndarray:
+        """Every level's objective at ``dx = 0`` (see :mod:`solver.level_model`)."""
+        if compiled_glue():
+            return objectives_packed(*self.arrays(), _Z1, True)
+        f = self._sums(self.b_eq * self.b_eq, self.eq_off)
+        if self.lb.size:
+            d = np.maximum(self.lb, 0.0) + np.minimum(self.ub, 0.0)
+            f += self._sums(d * d, self.in_off)
+        if self.has_x.any():
+            d = np.maximum(self.x_lb, 0.0) + np.minimum(self.x_ub, 0.0)
+            f += np.einsum("ij,ij->i", d, d)
+        return f
+
+    def objectives_at(self, dx: np.ndarray) -> np.ndarray:
+        """Every level's objective at the step ``dx`` (its first-order model)."""
+        if compiled_glue() and dx.dtype == np.float64 and dx.shape == (self.n,):
+            return objectives_packed(*self.arrays(), dx, False)
+        e = self.A_eq @ dx - self.b_eq
+        f = self._sums(e * e, self.eq_off)
+        if self.lb.size:
+            a = self.A_in @ dx
+            d = np.maximum(self.lb - a, 0.0) + np.maximum(a - self.ub, 0.0)
+            f += self._sums(d * d, self.in_off)
+        if self.has_x.any():
+            d = np.maximum(self.x_lb - dx, 0.0) + np.maximum(dx - self.x_ub, 0.0)
+            f += np.einsum("ij,ij->i", d, d)
+        return f
+
+    # ------------------------------------------------------------------ trust region
+
+    def with_trust_region(self, radius: float, scale: np.ndarray | None = None) -> "PackedLevels":
+        """:func:`solver.sequential.with_trust_region` on the arrays: level 0 the box
+        ``|dx_i| <= radius scale_i``, the first level's bounds that can be met within it
+        merged into it (the tighter wins)."""
+        n = self.n
+        half = np.full(n, float(radius)) if scale is None else radius * scale
+        if compiled_glue():
+            e, g, x_lb, x_ub, has_x = trust_region_packed(self.eq_off, self.in_off, self.x_lb,
+                                                          self.x_ub, self.has_x, half)
+            return PackedLevels(n, self.A_eq, self.b_eq, e, self.A_in, self.lb, self.ub, g,
+                                x_lb, x_ub, has_x, ("trust region",) + self.names)
+        lo, up = -half, half
+        x_lb = np.empty((len(self) + 1, n))
+        x_ub = np.empty_like(x_lb)
+        x_lb[1:], x_ub[1:] = self.x_lb, self.x_ub
+        has_x = np.concatenate(([True], self.has_x))
+        if len(self) and self.has_x[0]:
+            blo, bup = self.x_lb[0], self.x_ub[0]
+            ok = (blo <= up) & (bup >= lo)
+            lo = np.where(ok, np.maximum(lo, blo), lo)
+            up = np.where(ok, np.minimum(up, bup), up)
+            x_lb[1] = np.where(ok, -np.inf, blo)
+            x_ub[1] = np.where(ok, np.inf, bup)
+            has_x[1] = bool(np.isfinite(x_lb[1]).any() or np.isfinite(x_ub[1]).any())
+            if not has_x[1]:
+                x_lb[1], x_ub[1] = -np.inf, np.inf
+        x_lb[0], x_ub[0] = lo, up
+        return PackedLevels(n, self.A_eq, self.b_eq, np.concatenate(([0], self.eq_off)),
+                            self.A_in, self.lb, self.ub, np.concatenate(([0], self.in_off)),
+                            x_lb, x_ub, has_x, ("trust region",) + self.names)
+
+
+def pack_levels(levels: Sequence[Level], n: int) -> PackedLevels:
+    """Pack validated levels (float64 arrays of the right shapes, see
+    :func:`solver.level.validate_levels`)."""
+    return PackedLevels(n, *core.pack(levels, n), names=[lv.name for lv in levels])
+
+
+def solve_packed_levels(packed: PackedLevels, method: str = "auto",
+                        options: Options | None = None,
+                        warm_start: WarmStart | None = None) -> Result:
+    """:func:`solver.solve` of packed levels: the same answer and
+    :class:`~solver.result.Result`, without ``Level`` objects on the compiled path.
+
+    The compiled call gets the arrays as they are; its result is decoded lazily
+    (``x``, the status and the warm-start record at once, the per-level
+    :class:`~solver.result.LevelResult` list on first access). Whatever the compiled
+    path does not take (see :mod:`solver.core`) goes to :func:`solver.solve` with the
+    levels as ``Level`` views.
+    """
+    options = core._DEFAULT if options is None else options
+    if (warm_start is None or method not in core._METHOD or not isinstance(options, Options)
+            or options.multipliers or not options.polish
+            or not isinstance(warm_start, WarmStart)
+            or options != core._DEFAULT and core._differs_in_compiled(options)
+            or not core.compiled_path_enabled()):
+        return core.solve(packed.levels(), method, options, packed.n, warm_start)
+    t0 = time.perf_counter()
+    warm = warm_start._packed if type(warm_start) is PackedWarmStart \
+        else core.pack_warm(warm_start)
+    try:
+        fout, iout = solve_packed(packed.n, *packed.arrays(), *warm, core._METHOD[method],
+                                  options.rank_tol, options.activation_threshold)
+    except Exception:  # a compile failure: core.solve reports it and takes over
+        return core.solve(packed.levels(), method, options, packed.n, warm_start)
+    if iout[0] != 0:
+        core.FALLBACKS[core._REASON[int(iout[0])]] += 1
+        return nipm.solve.__wrapped__(packed.levels(), method, options, packed.n, warm_start)
+    return PackedResult(packed, fout, iout, time.perf_counter() - t0)
+
+
+class PackedResult(Result):
+    """A :class:`~solver.result.Result` decoded from the compiled call's two arrays:
+    ``x``, the status and the warm-start record at once, ``levels`` on first access."""
+
+    def __init__(self, packed: PackedLevels, fout: np.ndarray, iout: np.ndarray,
+                 elapsed: float) -> None:
+        L, n = len(packed), packed.n
+        self.x = fout[:n]
+        self.success, self.status = True, "solved"
+        self.message = f"solved {L} levels in 0 Newton iterations"
+        self.iterations, self.time, self.multipliers = 0, elapsed, None
+        self._packed, self._fout, self._iout = packed, fout, iout
+        self.warm_start = PackedWarmStart(warm_record(iout, L))
+
+    def __getattr__(self, name):
+        if name == "levels":
+            if not hasattr(self, "_starts"):
+                self._starts = _level_starts(self._iout.tolist(), len(self._packed))
+            self.levels = self._decode_levels()
+            return self.levels
+        raise AttributeError(name)
+
+    def _decode_levels(self) -> list[LevelResult]:
+        packed, fout, iout = self._packed, self._fout, self._iout
+        L, n = len(packed), packed.n
+        ints = iout.tolist()
+        eq_off, in_off, has_x = packed.eq_off.tolist(), packed.in_off.tolist(), packed.has_x
+        out = []
+        q = n + 2 * L
+        for k in range(L):
+            p = self._starts[k]
+            lr = LevelResult(name=packed.names[k])
+            st, form, nr, nv = ints[p:p + 4]
+            p += 4
+            lr.n_remaining, lr.n_virtual = nr, nv
+            lr.kkt_norm = float(fout[n + k])
+            lr.f = float(fout[n + L + k])
+            if st:
+                lr.status, lr.method = "converged", _NAMES[form]
+            arrs = []
+            for _ in range(3):
+                c = ints[p]
+                arrs.append(iout[p + 1:p + 1 + c] if c >= 0 else None)
+                p += 1 + max(c, 0)
+            lr.active_eq, lr.active_in, lr.active_bounds = arrs
+            me, mi = eq_off[k + 1] - eq_off[k], in_off[k + 1] - in_off[k]
+            if me:
+                lr.eq_residual = fout[q:q + me]
+            q += me
+            if mi:
+                lr.in_violation = fout[q:q + mi]
+            q += mi
+            if has_x[k]:
+                lr.bound_violation = fout[q:q + n]
+                q += n
+            out.append(lr)
+        return out
+
+
+class PackedWarmStart(WarmStart):
+    """A :class:`~solver.warm_start.WarmStart` kept in the compiled call's layout
+    ``(levels, s, so, v, vo)``; the per-level lists on first access."""
+
+    def __init__(self, packed: tuple) -> None:
+        self._packed = packed
+
+    def __getattr__(self, name):
+        if name in ("saturated", "violated"):
+            m, s, so, v, vo = self._packed
+            self.saturated = [s[so[k]:so[k + 1]] for k in range(m)]
+            self.violated = [v[vo[k]:vo[k + 1]] for k in range(m)]
+            return getattr(self, name)
+        raise AttributeError(name)
+
+
+def _level_starts(ints: list, L: int) -> list:
+    """Where each level's record starts in the compiled call's integer output."""
+    starts, p = [], 2
+    for _ in range(L):
+        starts.append(p)
+        p += 4
+        for _ in range(5):
+            p += 1 + max(ints[p], 0)
+    return starts
+
+
+def compiled_glue() -> bool:
+    """Whether the packed helpers run compiled (:mod:`solver.jit_packed`): numba
+    compiles (not ``NUMBA_DISABLE_JIT``), ``HLSP_COMPILED`` was not ``0`` when this
+    module was imported, and no compile failed (see
+    :func:`solver.core.compiled_path_enabled`); otherwise their numpy versions run."""
+    return _GLUE and not core._BROKEN
+
+
+_GLUE = core.JIT_ENABLED and os.environ.get("HLSP_COMPILED", "").strip() != "0"
+
+
+
+
+
+_Z1 = np.zeros(0)
+_NAMES = ("nf", "ls")
