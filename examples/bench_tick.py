@@ -34,10 +34,12 @@ same run, and the hand's tracking error (position error to the tick's target aft
 tick, orientation error to the start's rotation; by pinocchio, after the first second, which
 both spend converging from 0.15 m off). Then splits the hlsp tick into
 
-* linearise (``ctrl.last.eval_time``: CasADi evaluation + ``solver.Level`` objects),
-* solve (``ctrl.last.solve_time``: trust-region level + ``solver.solve``),
-* glue (the rest of ``ctrl.step``: residuals at ``dx = 0``, radius rule, ``StepInfo``,
-  retraction, BLAS thread limit),
+* linearise (``ctrl.last.eval_time``: CasADi evaluation cut into packed levels,
+  ``solver.packed.PackedLevels``),
+* solve (``ctrl.last.solve_time``: trust-region level + the compiled solve,
+  ``solver.packed.solve_packed_levels``),
+* glue (the rest of ``ctrl.step``: objectives at ``dx = 0`` and at the step, radius rule,
+  ``StepInfo``, retraction, BLAS thread limit),
 
 and times the pieces of each once more on recorded ticks (``replay``), so that a port knows
 where the time goes. Writes JSON and a PNG (per-tick times, hlsp's parts, tracking error).
@@ -214,27 +216,35 @@ def time_median(fn, repeat: int = 5) -> float:
 
 def replay(prob, samples: list) -> dict:
     """Median time of each piece of the hlsp tick, on recorded ``(u, target, radius, guess)``
-    ticks (``guess``: the warm start the tick used; the radius is the one before adaptation)."""
+    ticks (``guess``: the warm start the tick used; the radius is the one before adaptation).
+    The tick keeps the linearisation packed (``solver.packed``); the list-of-``Level``
+    pieces are timed too, for comparison."""
     from solver import solve
-    from solver.sequential import level_objectives_at_zero, with_trust_region
+    from solver.packed import solve_packed_levels
+    from solver.sequential import with_trust_region
     from solver.threads import blas_thread_limit
 
     pieces: dict[str, list[float]] = {k: [] for k in (
-        "casadi_eval", "linearize", "objectives_at_zero", "trust_region_level", "hlsp_solve_warm",
-        "hlsp_solve_cold", "retract", "thread_limit")}
+        "casadi_eval", "linearize_packed", "linearize", "objectives_at_zero",
+        "trust_region_level", "hlsp_solve_warm_packed", "hlsp_solve_warm", "hlsp_solve_cold",
+        "objectives_at_step", "retract", "thread_limit")}
     dx = np.zeros(prob.nx)
     for u, target, radius, guess in samples:
         params = {"target": target}
-        levels = prob.linearize(u, params)
-        stacked = with_trust_region(levels, prob.nx, radius)
+        packed = prob.linearize_packed(u, params)
+        with_tr = packed.with_trust_region(radius)
+        levels = list(with_tr)
         pieces["casadi_eval"].append(time_median(lambda: prob.evaluate(u, params)))
+        pieces["linearize_packed"].append(time_median(lambda: prob.linearize_packed(u, params)))
         pieces["linearize"].append(time_median(lambda: prob.linearize(u, params)))
-        pieces["objectives_at_zero"].append(time_median(lambda: level_objectives_at_zero(levels)))
-        pieces["trust_region_level"].append(
-            time_median(lambda: with_trust_region(levels, prob.nx, radius)))
+        pieces["objectives_at_zero"].append(time_median(packed.objectives_at_zero))
+        pieces["trust_region_level"].append(time_median(lambda: packed.with_trust_region(radius)))
+        pieces["hlsp_solve_warm_packed"].append(
+            time_median(lambda: solve_packed_levels(with_tr, warm_start=guess)))
         pieces["hlsp_solve_warm"].append(
-            time_median(lambda: solve(stacked, n=prob.nx, warm_start=guess)))
-        pieces["hlsp_solve_cold"].append(time_median(lambda: solve(stacked, n=prob.nx)))
+            time_median(lambda: solve(levels, n=prob.nx, warm_start=guess)))
+        pieces["hlsp_solve_cold"].append(time_median(lambda: solve(levels, n=prob.nx)))
+        pieces["objectives_at_step"].append(time_median(lambda: packed.objectives_at(dx)))
         pieces["retract"].append(time_median(lambda: prob.integrate(u, dx)))
 
         def limit():
@@ -430,18 +440,21 @@ def main(argv=None) -> None:
     print(f"\nwhere the hlsp tick goes (median ms; {h['median_iterations']:g} Newton "
           f"iterations per tick, max {h['max_iterations']})")
     tick = h["median_tick_ms"]
-    for part, what in (("linearise", "eval_time: CasADi + Level objects"),
-                       ("solve", "solve_time: trust region + solver.solve"),
+    for part, what in (("linearise", "eval_time: CasADi + packed levels"),
+                       ("solve", "solve_time: trust region + the compiled solve"),
                        ("glue", "the rest of ctrl.step")):
         ms = h[f"median_{part}_ms"]
         print(f"  {part:10s} {ms:7.3f}  {100 * ms / tick:4.0f} %   ({what})")
     pieces_text = {
         "casadi_eval": "linearise: prob.evaluate (CasADi buffer call)",
-        "linearize": "linearise: prob.linearize (evaluate + Level objects)",
-        "trust_region_level": "solve: with_trust_region (level 0)",
-        "hlsp_solve_warm": "solve: solver.solve warm-started (as in the tick)",
-        "hlsp_solve_cold": "solve: solver.solve cold (no warm start)",
-        "objectives_at_zero": "glue: level_objectives_at_zero",
+        "linearize_packed": "linearise: prob.linearize_packed (as in the tick)",
+        "linearize": "  (prob.linearize: evaluate + Level objects)",
+        "trust_region_level": "solve: PackedLevels.with_trust_region (level 0)",
+        "hlsp_solve_warm_packed": "solve: solve_packed_levels warm (as in the tick)",
+        "hlsp_solve_warm": "  (solver.solve warm-started, on Level objects)",
+        "hlsp_solve_cold": "  (solver.solve cold, no warm start)",
+        "objectives_at_zero": "glue: objectives at dx = 0",
+        "objectives_at_step": "glue: objectives at the step (prediction)",
         "retract": "glue: prob.integrate (retraction)",
         "thread_limit": "glue: BLAS thread limit enter + exit"}
     if pieces:
