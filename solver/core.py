@@ -1,22 +1,24 @@
-"""The entry point :func:`solve`: the compiled warm path, else the numpy solver.
+"""The entry point :func:`solve`: the compiled core, else the numpy solver.
 
 Same signature and :class:`~solver.result.Result` as :func:`solver.nipm.solve` (the
-numpy solver, the reference). A warm-started solve (``warm_start`` given, refinement on,
-no multipliers, a nullspace method) first runs as ONE compiled call
-(:func:`solver.jit_nipm.solve_packed`: standard form, the level loop, the warm-started
-refinement and its KKT check, virtual level, nullspace updates, inactive set, the
-result's residuals); whenever it cannot finish (a warm guess that fails, so that the
-interior point must run; NNLS for dependent saturated rows; invalid input, whose
-message the numpy solver gives) the numpy solver solves the problem from the start.
-:data:`FALLBACKS` counts why. The compiled twins of the numpy modules are
-``solver/jit_*.py``, one per module, with the same names (issue 11: a prototype of the
-port; the cold path, the Newton iterations and the multipliers are numpy only).
+numpy solver, the reference). A solve with method auto / nf / ls and no multipliers,
+cold or warm-started, runs as ONE compiled call
+(:func:`solver.jit_nipm.solve_packed_ipm`: standard form, the level loop, the interior
+point of each level (Mehrotra's predictor-corrector in the Newton form of rule (28), the
+refinement, the crossover at the cap, the retry), the warm-started refinement, virtual
+level, nullspace updates, inactive set, the result's residuals). What it does not take
+goes to the numpy solver: snf, multipliers and invalid arguments (``"cold"``), invalid
+values (``"invalid"``: the numpy solver gives the message), and the rare solve where
+NNLS reaches its iteration cap (scipy raises there) or the normal equations do not
+factorise (``"nnls"``, ``"factorization"``). :data:`FALLBACKS` counts why. The compiled
+twins of the numpy modules are ``solver/jit_*.py``, one per module, with the same names.
 
 Which path runs: the compiled one when numba is installed and not disabled
 (``NUMBA_DISABLE_JIT=1``), unless ``HLSP_COMPILED=0``; ``HLSP_COMPILED=1`` runs the
-twins even as plain Python (for debugging them). The first call compiles them (about a
-minute and a half, once per machine: numba's cache, see :mod:`solver.jit`); if that
-fails, one warning is logged and the numpy solver serves every call.
+twins even as plain Python (for debugging them). The first call compiles them (about
+four to five minutes on a loaded 2-core machine, once per machine and source version:
+numba's cache, see :mod:`solver.jit`); if that fails, one warning is logged and the
+numpy solver serves every call.
 """
 
 from __future__ import annotations
@@ -29,7 +31,8 @@ import numpy as np
 
 from . import nipm
 from .jit import JIT_ENABLED
-from .jit_nipm import solve_packed
+from .jit_nipm import solve_packed_ipm as solve_packed   # the whole solve (not the
+# prototype's warm-only jit_nipm.solve_packed, which solver.packed calls)
 from .level import validate_levels
 from .options import Options
 from .level import Level
@@ -42,8 +45,8 @@ __all__ = ["solve", "FALLBACKS", "compiled_path_enabled"]
 log = logging.getLogger(__name__)
 
 #: why solves went to the numpy solver (counts since import)
-FALLBACKS = {"cold": 0, "guess_failed": 0, "nnls": 0, "no_guess": 0, "invalid": 0,
-             "disabled": 0}
+FALLBACKS = {"cold": 0, "nnls": 0, "factorization": 0, "invalid": 0, "disabled": 0,
+             "guess_failed": 0, "no_guess": 0}
 _BROKEN = []  # the exception of a failed compile, if any
 
 
@@ -53,10 +56,11 @@ def compiled_path_enabled() -> bool:
     if flag == "0" or _BROKEN:
         return False
     return flag == "1" or JIT_ENABLED
-_REASON = {1: "guess_failed", 2: "nnls", 3: "no_guess", 4: "invalid"}
+_REASON = {1: "guess_failed", 2: "nnls", 3: "no_guess", 4: "invalid", 5: "factorization"}
 _METHOD = {"auto": 0, "nf": 1, "ls": 2}
 _DEFAULT = Options()
 _NAMES = ("nf", "ls")
+_STATUS = (None, "converged", "max_iter")
 
 
 def _ok(a, shape):
@@ -126,7 +130,13 @@ _Z1 = np.zeros(0)
 _ZI = np.zeros(0, np.int64)
 
 
-def pack_warm(ws: WarmStart):
+_NO_WARM = (0, np.zeros(0, np.int64), np.zeros(1, np.int64), np.zeros(0, np.int64),
+            np.zeros(1, np.int64))
+
+
+def pack_warm(ws: WarmStart | None):
+    if ws is None:
+        return _NO_WARM
     def flat(parts):
         off = [0]
         keep = []
@@ -161,10 +171,9 @@ def solve(levels, method="auto", options=None, n=None, warm_start=None) -> Resul
     Result
     """
     options = _DEFAULT if options is None else options
-    if (warm_start is None or method not in _METHOD or not isinstance(options, Options)
-            or options.multipliers or not options.polish or not isinstance(warm_start, WarmStart)
-            or options != _DEFAULT and _differs_in_compiled(options)):
-        FALLBACKS["cold"] += 1
+    if (method not in _METHOD or not isinstance(options, Options) or options.multipliers
+            or not (warm_start is None or isinstance(warm_start, WarmStart))):
+        FALLBACKS["cold"] += 1   # snf, multipliers, invalid arguments: the numpy solver
         return nipm.solve.__wrapped__(levels, method, options, n, warm_start)
     if not compiled_path_enabled():
         FALLBACKS["disabled"] += 1
@@ -174,9 +183,9 @@ def solve(levels, method="auto", options=None, n=None, warm_start=None) -> Resul
     if levels_v is None:       # the full validation (conversions, messages)
         levels_v, n = validate_levels(levels, n)
     packed = pack(levels_v, n)
+    opt = _OPT if options is _DEFAULT else _options_array(options)
     try:
-        fout, iout = solve_packed(n, *packed, *pack_warm(warm_start), _METHOD[method],
-                                  options.rank_tol, options.activation_threshold)
+        fout, iout = solve_packed(n, *packed, *pack_warm(warm_start), _METHOD[method], opt)
     except Exception as exc:  # a compile failure (numba, LAPACK symbols): numpy from now on
         _BROKEN.append(exc)
         log.warning("solver: the compiled core failed (%s: %s); the numpy solver takes "
@@ -185,19 +194,30 @@ def solve(levels, method="auto", options=None, n=None, warm_start=None) -> Resul
     if iout[0] != 0:           # 4: invalid values: the numpy solver raises the message
         FALLBACKS[_REASON[int(iout[0])]] += 1
         return nipm.solve.__wrapped__(levels, method, options, n, warm_start)
-    return _result(levels_v, n, fout, iout, packed, time.perf_counter() - t0)
+    return _result(levels_v, n, fout, iout, packed, options, time.perf_counter() - t0)
+
+
+def _options_array(options: Options) -> np.ndarray:
+    """The options as the compiled call reads them (solver.jit_ipm.OPT's order)."""
+    return np.array([options.tol, options.tol_complementarity, options.activation_threshold,
+                     options.rank_tol, options.regularization, options.fraction_to_boundary,
+                     options.polish_trigger, options.max_iter, 1.0 if options.polish else 0.0])
+
+
+_OPT = _options_array(_DEFAULT)   # (writeable: a read-only array is another type to numba)
 
 
 def _differs_in_compiled(options: Options) -> bool:
-    """Options the compiled path does not read (it takes rank_tol and the activation
-    threshold): with any of them changed, the numpy solver runs."""
+    """Options the prototype's warm-only entry (``jit_nipm.solve_packed``, called by
+    :mod:`solver.packed`) does not read: it takes rank_tol and the activation threshold."""
     d = _DEFAULT
     return (options.tol != d.tol or options.regularization != d.regularization
             or options.tol_complementarity != d.tol_complementarity
-            or options.fraction_to_boundary != d.fraction_to_boundary)
+            or options.fraction_to_boundary != d.fraction_to_boundary
+            or options.max_iter != d.max_iter or options.polish_trigger != d.polish_trigger)
 
 
-def _result(levels, n, fout, iout, packed, t0):
+def _result(levels, n, fout, iout, packed, options, t0):
     L = len(levels)
     x = fout[:n]
     eq_off, in_off, has_x = packed[2], packed[6], packed[9]
@@ -205,15 +225,20 @@ def _result(levels, n, fout, iout, packed, t0):
     sat, viol = [], []
     p, q = 2, n + 2 * L
     ints = iout.tolist()
+    capped = []
+    iterations = 0
     for k, lv in enumerate(levels):
         lr = LevelResult(name=lv.name)
-        st, form, nr, nv = ints[p:p + 4]
-        p += 4
-        lr.n_remaining, lr.n_virtual = nr, nv
+        st, form, nr, nv, its = ints[p:p + 5]
+        p += 5
+        lr.n_remaining, lr.n_virtual, lr.iterations = nr, nv, its
+        iterations += its
         lr.kkt_norm = float(fout[n + k])
         lr.f = float(fout[n + L + k])
         if st:
-            lr.status, lr.method = "converged", _NAMES[form]
+            lr.status, lr.method = _STATUS[st], _NAMES[form]
+            if st == 2:
+                capped.append(k + 1)
         arrs = []
         for _ in range(5):
             c = ints[p]
@@ -237,8 +262,14 @@ def _result(levels, n, fout, iout, packed, t0):
         out.append(lr)
     ws = WarmStart.__new__(WarmStart)
     ws.saturated, ws.violated = sat, viol
-    res = Result(x=x, success=True, status="solved",
-                 message=f"solved {L} levels in 0 Newton iterations", levels=out,
-                 iterations=0, time=t0, multipliers=None)
+    if capped:   # nipm._make_result's wording
+        status = "max_iter"
+        message = (f"levels {capped} stopped at the iteration cap ({options.max_iter}); "
+                   "their optimality is not certified")
+    else:
+        status = "solved"
+        message = f"solved {L} levels in {iterations} Newton iterations"
+    res = Result(x=x, success=not capped, status=status, message=message, levels=out,
+                 iterations=iterations, time=t0, multipliers=None)
     res.warm_start = ws
     return res

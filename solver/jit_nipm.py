@@ -1,18 +1,22 @@
-"""Compiled NIPM-HLSP level loop (paper algorithm 1), warm-start path, ONE call per solve.
+"""Compiled NIPM-HLSP level loop (paper algorithm 1), ONE call per solve.
 
-Prototype for issue 11. :func:`solve_packed` standardises the packed levels, runs the
-level loop (projection, warm-started refinement and KKT check, virtual level, nullspace
-update, inactive set) and the result's residuals, and returns three arrays:
+:func:`solve_packed_ipm` (issue 11, steps 4-5) standardises the packed levels, runs the
+level loop (projection, the interior point of each level with its refinement, crossover
+and retry (:mod:`solver.jit_ipm`), virtual level, nullspace update, inactive set) and the
+result's residuals, cold or warm-started. :func:`solve_packed` is the prototype's entry
+(the warm path alone, status 1 / 3 where the interior point would run), kept for
+:mod:`solver.packed`. Both return two arrays:
 
 * ``fout`` (float64): ``x (n)``, ``kkt (L)``, ``f (L)``, then per level its ``eq_residual``,
   ``in_violation`` and (if it has bounds) ``bound_violation``;
 * ``iout`` (int64): ``[status, level]`` then per level ``[status, method, n_remaining,
-  n_virtual, c, active_eq (c), c, active_in (c), c, active_bounds (c), c, saturated keys
-  (c), c, violated keys (c)]`` (``c = -1``: not recorded);
-* nothing else.
+  n_virtual, (iterations,) c, active_eq (c), c, active_in (c), c, active_bounds (c), c,
+  saturated keys (c), c, violated keys (c)]`` (``c = -1``: not recorded; the iterations
+  only from :func:`solve_packed_ipm`; level status 1 converged, 2 stopped at the cap).
 
-``status != 0``: a level needs what is not ported (1: the warm guess failed, the IPM must
-run; 2: NNLS; 3: no guess): the Python wrapper :func:`solve` then calls the numpy solver.
+``status != 0``: the numpy solver must take the solve (1: the warm guess failed and 3: no
+guess, :func:`solve_packed` only; 2: NNLS reached its iteration cap, where scipy raises;
+4: invalid values; 5: the normal equations did not factorise).
 """
 
 from __future__ import annotations
@@ -21,7 +25,8 @@ import numpy as np
 
 from .jit import njit
 from .jit_active_set import add, new_inactive, remove
-from .jit_polish import gather_rows, polish_level_warm
+from .jit_ipm import OPT_MAX_ITER, OPT_POLISH, OPT_RANK_TOL, OPT_XI, retry_level, solve_level
+from .jit_polish import gather_rows
 from .jit_standard_form import SRC_BOUND, SRC_EQ, SRC_IN, standardize_packed
 from .jit_subspace import add_active, choose_method, project, scale_of
 from .jit_warm_start import member, row_keys
@@ -69,6 +74,35 @@ def valid_packed(A_eq, b_eq, A_in, lb, ub, x_lb, x_ub, has_x):
 @njit
 def solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
                  ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, rank_tol, xi):
+    """The warm path alone (the prototype's entry, used by :mod:`solver.packed`): status 1
+    where a warm guess fails (the interior point would run), 3 where a level has no guess;
+    four integers per level (no iteration count). Default options but ``rank_tol`` and
+    the activation threshold ``xi``."""
+    opt = np.array([1e-10, 1e-13, xi, rank_tol, 1e-12, 0.995, 1e-2, 20.0, 1.0])
+    return _solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
+                         ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, opt,
+                         True)
+
+
+@njit
+def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
+                     ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, opt):
+    """The whole solve, cold or warm (``ws_levels = 0``: no warm start), with the
+    interior point where a level needs it; options in ``opt`` (see
+    :data:`solver.jit_ipm.OPT`); five integers per level (the fifth: Newton iterations)."""
+    return _solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
+                         ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, opt,
+                         False)
+
+
+@njit
+def _solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
+                  ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, opt,
+                  warm_only):
+    ni = 4 if warm_only else 5      # integers per level before its row lists
+    rank_tol = opt[OPT_RANK_TOL]
+    xi = opt[OPT_XI]
+    polish = opt[OPT_POLISH] != 0.0
     if not valid_packed(A_eq, b_eq, A_in, lb, ub, x_lb, x_ub, has_x):
         iout = np.zeros(2, np.int64)
         iout[0] = 4
@@ -109,18 +143,14 @@ def solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
         me, mi = Ek.shape[0], Gk.shape[0]
         nr = N.shape[1]
         if nr == 0 or (me == 0 and mi == 0):
-            iout[p:p + 4] = (0, -1, nr, 0)
-            p += 4
+            iout[p:p + 5] = (0, -1, nr, 0, 0)
+            p += ni
             for _ in range(3):
                 p = _put(iout, p, empty_i)
             iout[p] = -1
             iout[p + 1] = -1
             p += 2
             continue
-        if method_code == 0:
-            form = choose_method(nr, mh, me, mi)
-        else:
-            form = method_code - 1
         if me == 0:
             hold = True
             vals = Gk @ x - gk
@@ -139,8 +169,10 @@ def solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
                             if np.any(P[i] != 0.0):
                                 live += 1
                     form = choose_method(nr, live, 0, mi)
-                iout[p:p + 4] = (1, form, nr, 0)
-                p += 4
+                else:
+                    form = method_code - 1
+                iout[p:p + 5] = (1, form, nr, 0, 0)
+                p += ni
                 for _ in range(5):
                     p = _put(iout, p, empty_i)
                 if k < last_with_rows:
@@ -166,27 +198,36 @@ def solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
         project(Ek, enk, N, n_scale, n_cols, E_level)
         e_level = Ek @ x - ek
         mt = mi + mh
-        if me == 0 and mt and np.all(r0 >= 0.0):
-            z = np.zeros(nr)
-            r_eq = e_level.copy()
-            w = r0.copy()
-            lam = np.zeros(mt)
-            kk = 0.0
-        elif k < ws_levels and mt:
-            sat_g = np.zeros(mt, np.bool_)
-            viol_g = np.zeros(mt, np.bool_)
+        # the Newton form, rule (28) on the rows left after the frozen ones
+        form = choose_method(nr, mh, me, mi) if method_code == 0 else method_code - 1
+        sat_g = np.zeros(mt, np.bool_)
+        viol_g = np.zeros(mt, np.bool_)
+        has_guess = polish and k < ws_levels
+        if has_guess:
             sat_g[mi:] = member(hard_keys, sat_keys[sat_off[k]:sat_off[k + 1]])
             viol_g[:mi] = member(own_keys, viol_keys[viol_off[k]:viol_off[k + 1]])
-            status, z, r_eq, r, w, lam, kk = polish_level_warm(
-                E_level, e_level, A, r0, mi, row_scale, sat_g, viol_g, rank_tol, min(mt + 3, 20))
-            if status != 1:
-                iout[0] = 1 if status == 0 else 2
-                iout[1] = k
-                return np.zeros(0), iout[:p]
-        else:
-            iout[0] = 3
+        if warm_only and not (me == 0 and mt and np.all(r0 >= 0.0)) \
+                and not (has_guess and mt):
+            iout[0] = 3        # the prototype's entry: no guess, the interior point is needed
             iout[1] = k
             return np.zeros(0), iout[:p]
+        if warm_only and not (me == 0 and mt and np.all(r0 >= 0.0)):
+            opt_w = opt.copy()
+            opt_w[OPT_MAX_ITER] = -1.0      # the warm guess only (see solve_level)
+            status, z, r_eq, r, w, lam, its, kk, converged, used = solve_level(
+                E_level, e_level, A, r0, mi, row_scale, form, opt_w, has_guess, sat_g, viol_g,
+                False)
+            if status == 0 and not converged:
+                status = 1
+        else:
+            status, z, r_eq, r, w, lam, its, kk, converged, used = retry_level(
+                E_level, e_level, A, r0, mi, row_scale, form, opt, has_guess, sat_g, viol_g)
+        if status != 0:
+            iout[0] = 2 if status == -1 else (1 if status == 1 else 5)
+            iout[1] = k
+            return np.zeros(0), iout[:p]
+        if used >= 0:
+            form = used
         kkt[k] = kk
         x = x + N @ z
         w_g, lam_g = w[:mi], lam[:mi]
@@ -194,8 +235,8 @@ def solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
         act_h = (w_h < xi) & (lam_h > xi)
         viol = (w_g < xi * row_scale[:mi]) & (lam_g > xi * row_scale[:mi])
         vi = np.nonzero(viol)[0]
-        iout[p:p + 4] = (1, form, nr, np.count_nonzero(act_h))
-        p += 4
+        iout[p:p + 5] = (1 if converged else 2, form, nr, np.count_nonzero(act_h), its)
+        p += ni
         eq_l, in_l, bnd_l = _active_lists(esk, eik, gsk, gik, vi, me)
         p = _put(iout, p, eq_l)
         p = _put(iout, p, in_l)
@@ -206,14 +247,15 @@ def solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
             continue
         rows = np.vstack((np.ascontiguousarray(Ek), gather_rows(Gk, vi)))
         norms = np.concatenate((enk, gnk[vi]))
-        dependency = np.concatenate((-lam_h[act_h], r_eq, -lam_g[vi]))
+        dependency = np.concatenate((-lam_h[act_h], r_eq, -lam_g[vi]))   # if converged
         if act_h.any():
             ah = np.nonzero(act_h)[0]
             rows = np.vstack((gather_rows(inA, ah), rows))
             norms = np.concatenate((np.ones(ah.size), norms))
             mh = remove(st, mh, act_h)
         if rows.shape[0] and N.shape[1]:
-            N_new, changed = add_active(N, rows, norms, dependency, True, me + vi.size, rank_tol)
+            N_new, changed = add_active(N, rows, norms, dependency, converged, me + vi.size,
+                                        rank_tol)
             if changed:
                 N = N_new
                 n_scale, n_cols = scale_of(N)

@@ -17,24 +17,31 @@ from .jit_nullspace import lstsq_min_norm, row_norms, upper_solve
 
 
 @njit
-def guessed_rows(C, norms, rank_tol):
-    """Pivoted QR of ``(D C)^T`` (no priority: a warm guess). Returns
-    ``(qr, tau, rank, rows, d)``."""
+def guessed_rows(C, norms, rank_tol, has_prio, priority):
+    """Pivoted QR of ``(D C)^T`` (``_GuessedRows``; ``priority`` when ``has_prio``, ranked
+    by a stable sort as the numpy twin). Returns ``(qr, tau, rank, rows, d)``."""
     m = C.shape[0]
     ok = np.arange(m)
     nz = 0
     for i in range(m):
         if norms[i] > 0:
             nz += 1
+    prio = priority
     if nz < m:
         if nz:
             ok = np.nonzero(norms > 0)[0]
             C, norms = C[ok], norms[ok]
+            if has_prio:
+                prio = priority[ok]
         else:
             ok = np.zeros(1, np.int64)
             C = C[:1]
             norms = np.full(1, np.inf)
     d = 1.0 / norms
+    if has_prio and d.size > 1:
+        order = np.argsort(np.argsort(prio, kind="mergesort"), kind="mergesort")
+        for i in range(d.size):
+            d[i] *= 1.0 + order[i] / d.size
     Cd = np.empty((C.shape[1], C.shape[0]))
     for i in range(C.shape[0]):
         for j in range(C.shape[1]):
@@ -94,17 +101,53 @@ def polish_level_warm(E, r_eq0, A, r0, n_elastic, row_scale, sat_guess, viol_gue
 
     Returns ``(status, z, r_eq, r, w, lam, kkt_norm)``.
     """
+    nr = A.shape[1]
+    empty = np.zeros(0)
+    return polish_level(E, r_eq0, A, r0, n_elastic, row_scale, np.zeros(nr), empty, empty,
+                        True, sat_guess, viol_guess, True, rank_tol, rounds)
+
+
+@njit
+def guessed_active_set(n_elastic, w, lam):
+    """``(saturated, violated)`` masks an interior point suggests (as the numpy twin)."""
+    mi = w.size
+    sat = np.zeros(mi, np.bool_)
+    viol = np.zeros(mi, np.bool_)
+    for i in range(mi):
+        if i < n_elastic:
+            viol[i] = lam[i] > w[i]
+        else:
+            sat[i] = w[i] < 1e-2 * lam[i]
+    return sat, viol
+
+
+@njit
+def polish_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, sat_guess,
+                 viol_guess, ratio_test, rank_tol, rounds):
+    """:func:`solver.polish.polish_level` without explicit active rows: from ``z0``, the
+    guess (``has_guess``) or the one ``w``, ``lam`` suggest (priorities by confidence).
+
+    Returns ``(status, z, r_eq, r, w, lam, kkt_norm)``; status 1 accepted, 0 none passed,
+    -1 NNLS reached its iteration cap (scipy raises there: the caller falls back).
+    """
     mi, nr = A.shape
     me = E.shape[0]
     elastic = np.zeros(mi, np.bool_)
     elastic[:n_elastic] = True
     hard_row = ~elastic
-    sat = sat_guess & hard_row
-    viol = viol_guess & elastic
+    if has_guess:
+        sat = sat_guess & hard_row
+        viol = viol_guess & elastic
+        confidence = np.zeros(0)
+    else:
+        sat, viol = guessed_active_set(n_elastic, w, lam)
+        confidence = np.log10(np.maximum(lam, 1e-300) / np.maximum(w, 1e-300))
     feas_tol = 1e-9 * (row_scale + np.abs(r0))
     neg_tol = -feas_tol
-    z_cur = np.zeros(nr)
-    r_cur = r0.copy()                      # A @ 0 + r0
+    z_cur = z0.copy()
+    r_cur = A @ z0 + r0 if nr else r0.copy()
+    if ratio_test and not has_guess:
+        sat &= r_cur <= feas_tol
     a_norm = row_norms(A)
     Ec = np.ascontiguousarray(E)
     for _ in range(rounds):
@@ -120,7 +163,12 @@ def polish_level_warm(E, r_eq0, A, r0, n_elastic, row_scale, sat_guess, viol_gue
         if have_rows:
             C = gather_rows(A, S)
             c = -r_cur[S]
-            qr, tau, grank, grows, gd = guessed_rows(C, a_norm[S], rank_tol)
+            if has_guess:
+                qr, tau, grank, grows, gd = guessed_rows(C, a_norm[S], rank_tol, False,
+                                                         confidence)
+            else:
+                qr, tau, grank, grows, gd = guessed_rows(C, a_norm[S], rank_tol, True,
+                                                         confidence[S])
             z = z_cur + guessed_step(qr, tau, grank, grows, gd, O, o, c, rank_tol)
         elif O.shape[0]:
             z = z_cur + lstsq_min_norm(O, -o, rank_tol)
@@ -132,7 +180,7 @@ def polish_level_warm(E, r_eq0, A, r0, n_elastic, row_scale, sat_guess, viol_gue
             viol |= broken & elastic
             hard = broken & hard_row
             held = hard & (r_cur >= neg_tol)
-            if held.any():
+            if ratio_test and held.any():
                 blocking = np.nonzero(held)[0]
                 t = np.maximum(r_cur[blocking], 0.0) / (r_cur[blocking] - r[blocking])
                 t_min = t.min()
@@ -180,7 +228,18 @@ def polish_level_warm(E, r_eq0, A, r0, n_elastic, row_scale, sat_guess, viol_gue
                     if lam_S[i] < 0:
                         sat[S[i]] = False
                 continue
-            return -1, z, r_eq0, r, r, r, 0.0        # NNLS: not in the prototype
+            # dependent rows: non-negative multipliers by NNLS, if they exist
+            Con = gather_rows(A, S[on])
+            sol, res, ninfo = nnls(Con, grad, 20 * Con.shape[0])
+            if ninfo == 3:
+                return -1, z, r_eq0, r, r, r, 0.0    # scipy raises: the numpy solver says so
+            if res > 1e-8 * (1.0 + np.sqrt(grad @ grad)):
+                for i in range(S.size):
+                    if lam_S[i] < 0:
+                        sat[S[i]] = False
+                continue
+            lam_S = np.zeros(S.size)
+            lam_S[np.nonzero(on)[0]] = sol
         lam_S = np.maximum(lam_S, 0.0)
         AS = gather_rows(A, S)
         stat = grad - np.ascontiguousarray(AS.T) @ lam_S if S.size else grad.copy()
@@ -204,3 +263,363 @@ def polish_level_warm(E, r_eq0, A, r0, n_elastic, row_scale, sat_guess, viol_gue
                 w_new[S[i]] = 0.0
         return 1, z, r_eq, r, w_new, lam_new, stat_n
     return 0, z_cur, r_eq0, r_cur, r_cur, r_cur, 0.0
+
+
+@njit
+def _line_minimum(a0, a1, r, s, t_max):
+    """:func:`solver.polish._line_minimum` (breakpoints by a stable sort)."""
+    m = r.size
+    c0 = a0
+    c1 = a1
+    for i in range(m):
+        if r[i] < 0.0 or (r[i] == 0.0 and s[i] < 0.0):
+            c0 += s[i] * r[i]
+            c1 += s[i] * s[i]
+    tb = np.full(m, np.inf)
+    for i in range(m):
+        if s[i] != 0.0:
+            tb[i] = -r[i] / s[i]
+    cand = np.nonzero((tb > 0.0) & (tb < t_max))[0]
+    order = cand[np.argsort(tb[cand], kind="mergesort")]
+    t_lo = 0.0
+    broke = False
+    for i in order:
+        t_i = tb[i]
+        if c0 + c1 * t_i >= 0.0:
+            broke = True
+            break
+        t_lo = t_i
+        sign = 1.0 if s[i] < 0.0 else -1.0
+        c0 += sign * s[i] * r[i]
+        c1 += sign * s[i] * s[i]
+    if not broke:
+        if c0 + c1 * t_max <= 0.0:
+            return t_max
+    if c1 <= 0.0:
+        return t_max if c0 < 0.0 else t_lo
+    return min(max(-c0 / c1, t_lo), t_max)
+
+
+@njit
+def crossover_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, rank_tol, rounds):
+    """:func:`solver.polish.crossover_level` without explicit active rows.
+
+    Returns the status and point of :func:`polish_level` (0: none certified).
+    """
+    mi, nr = A.shape
+    me = E.shape[0]
+    elastic = np.zeros(mi, np.bool_)
+    elastic[:n_elastic] = True
+    hard_row = ~elastic
+    feas_tol = 1e-9 * (row_scale + np.abs(r0))
+    a_norm = row_norms(A)
+    Ec = np.ascontiguousarray(E)
+    z = z0.copy()
+    r = A @ z + r0
+    sat = hard_row & (r <= feas_tol)
+    el = np.nonzero(elastic)[0]
+    empty = np.zeros(0)
+    for _ in range(rounds):
+        V = np.nonzero(elastic & (r < -feas_tol))[0]
+        S = np.nonzero(sat)[0]
+        AV = gather_rows(A, V)
+        O = np.vstack((Ec, AV)) if V.size else Ec
+        o0 = np.concatenate((r_eq0, r0[V])) if V.size else r_eq0
+        o = (O @ z + o0) if O.shape[0] else o0.copy()
+        have_rows = S.size > 0
+        qr = np.zeros((1, nr)).T; tau = np.zeros(0); grank = 0
+        grows = np.zeros(0, np.int64); gd = np.zeros(0)
+        if have_rows:
+            qr, tau, grank, grows, gd = guessed_rows(gather_rows(A, S), a_norm[S], rank_tol,
+                                                     False, empty)
+            d = guessed_step(qr, tau, grank, grows, gd, O, o, -r[S], rank_tol)
+        elif O.shape[0]:
+            d = lstsq_min_norm(O, -o, rank_tol)
+        else:
+            return 0, z, r_eq0, r, r, r, 0.0
+        if not np.all(np.isfinite(d)):
+            return 0, z, r_eq0, r, r, r, 0.0
+        s = A @ d
+        t_max = 1.0
+        has_block = False
+        block = np.zeros(0, np.int64)
+        hb = np.nonzero(hard_row & ~sat & (s < 0.0))[0]
+        if hb.size:
+            tb = np.maximum(r[hb], 0.0) / -s[hb]
+            j = int(np.argmin(tb))
+            if tb[j] < 1.0:
+                t_max = tb[j]
+                block = hb[tb <= tb[j] + 1e-12]
+                has_block = True
+        r_eq = Ec @ z + r_eq0 if me else r_eq0.copy()
+        Ed = Ec @ d if me else np.zeros(0)
+        if t_max >= 1.0:
+            r1 = r + s
+            re1 = r_eq + Ed
+            m0 = np.minimum(r[el], 0.0)
+            m1 = np.minimum(r1[el], 0.0)
+            f0 = (r_eq @ r_eq if me else 0.0) + (m0 @ m0 if el.size else 0.0)
+            f1 = (re1 @ re1 if me else 0.0) + (m1 @ m1 if el.size else 0.0)
+            full = f1 <= f0 * (1.0 + 1e-12)
+        else:
+            full = False
+        if full:
+            t = 1.0
+        else:
+            t = _line_minimum(r_eq @ Ed if me else 0.0, Ed @ Ed if me else 0.0,
+                              r[el], s[el], t_max)
+        z = z + t * d
+        r = A @ z + r0
+        if has_block and t >= t_max:
+            sat[block] = True
+            continue
+        if t < 1.0:
+            continue
+        V_new = np.nonzero(elastic & (r < -feas_tol))[0]
+        if V_new.size != V.size or np.any(V_new != V):
+            continue
+        if have_rows and grank and S.size:
+            r_eq = Ec @ z + r_eq0 if me else r_eq0.copy()
+            grad = np.zeros(nr)
+            if me:
+                grad += np.ascontiguousarray(Ec.T) @ r_eq
+            if V.size:
+                grad += np.ascontiguousarray(AV.T) @ np.minimum(r[V], 0.0)
+            lam_S = np.zeros(S.size)
+            mu = guessed_multipliers(qr, tau, grank, gd, grad)
+            for i in range(grank):
+                lam_S[grows[i]] = mu[i]
+            scale = 1.0 + np.abs(lam_S).max()
+            if np.any(lam_S < -1e-9 * scale):
+                sat[S[int(np.argmin(lam_S))]] = False
+                continue
+        viol = elastic & (r < -feas_tol)
+        return polish_level(E, r_eq0, A, r0, n_elastic, row_scale, z, empty, empty, True,
+                            sat.copy(), viol, True, rank_tol, 3)
+    return 0, z, r_eq0, r, r, r, 0.0
+
+
+@njit
+def _nrm2(a, lo, n):
+    s = 0.0
+    for i in range(lo, lo + n):
+        s += a[i] * a[i]
+    return np.sqrt(s)
+
+
+@njit
+def nnls(C, b, maxiter):
+    """``min ||C^T x - b||, x >= 0`` by Lawson and Hanson's algorithm NNLS, step by step
+    as scipy's C translation (``scipy.optimize.nnls``, scipy 1.15+), the Householder and
+    Givens steps written out (LAPACK's ``dlarfgp``, ``dlarf``, ``dlartgp``).
+
+    Returns ``(x, rnorm, info)``; ``info`` 3: ``maxiter`` reached (scipy raises).
+    """
+    n, m = C.shape                       # A = C^T is m x n; column j of A is row j of C
+    a = np.ascontiguousarray(C).ravel().copy()
+    b = b.copy()
+    x = np.zeros(n)
+    w = np.zeros(n)
+    zz = np.zeros(m)
+    indices = np.arange(n)
+    info = 1
+    if m <= 0 or n <= 0:
+        return x, 0.0, 2
+    indz = 0
+    iteration = 0
+    izmax = 0
+    jj = 0
+    tau = 0.0
+    pivot = 1.0
+    done = False
+    while indz < min(m, n) and not done:
+        for i in range(indz, n):
+            j = indices[i]
+            s = 0.0
+            for t in range(indz, m):
+                s += a[t + j * m] * b[t]
+            w[j] = s
+        j = 0
+        iz = 0
+        while True:
+            wmax = 0.0
+            for k in range(indz, n):
+                jk = indices[k]
+                if w[jk] > wmax:
+                    wmax = w[jk]
+                    izmax = k
+            if wmax <= 0.0:
+                done = True
+                break
+            iz = izmax
+            j = indices[iz]
+            # dlarfgp on a[indz + j m :], length m - indz
+            alpha = a[indz + j * m]
+            xnorm = _nrm2(a, indz + 1 + j * m, m - indz - 1)
+            if xnorm == 0.0:
+                if alpha >= 0.0:
+                    tau = 0.0
+                else:
+                    tau = 2.0
+                    for t in range(indz + 1 + j * m, (j + 1) * m):
+                        a[t] = 0.0
+                    alpha = -alpha
+            else:
+                hi = max(abs(alpha), xnorm)
+                lo = min(abs(alpha), xnorm)
+                beta = hi * np.sqrt(1.0 + (lo / hi) ** 2)
+                if alpha < 0.0:
+                    beta = -beta
+                save = alpha
+                alpha = alpha + beta
+                if beta < 0.0:
+                    beta = -beta
+                    tau = -alpha / beta
+                else:
+                    alpha = xnorm * (xnorm / alpha)
+                    tau = alpha / beta
+                    alpha = -alpha
+                if abs(tau) <= 2.004168360008973e-292:
+                    if save >= 0.0:
+                        tau = 0.0
+                    else:
+                        tau = 2.0
+                        for t in range(indz + 1 + j * m, (j + 1) * m):
+                            a[t] = 0.0
+                        beta = -save
+                else:
+                    inv = 1.0 / alpha
+                    for t in range(indz + 1 + j * m, (j + 1) * m):
+                        a[t] *= inv
+                alpha = beta
+            pivot = alpha
+            unorm = _nrm2(a, j * m, indz) if indz > 0 else 0.0
+            if (unorm + abs(pivot) * 0.01) - unorm > 0.0:
+                zz[:] = b
+                pivot2 = a[indz + j * m]
+                a[indz + j * m] = 1.0
+                _apply_reflector(a, indz + j * m, tau, zz, indz, m - indz)
+                ztest = zz[indz] / pivot
+                if ztest > 0.0:
+                    break
+                a[indz + j * m] = pivot2
+            w[j] = 0.0
+        if done:
+            break
+        b[:] = zz
+        indices[iz] = indices[indz]
+        indices[indz] = j
+        indz += 1
+        if indz < n:
+            for k in range(indz, n):
+                jk = indices[k]
+                _apply_reflector(a, indz - 1 + j * m, tau, a, indz - 1 + jk * m, m - indz + 1)
+        a[indz - 1 + j * m] = pivot
+        for i in range(indz, m):
+            a[j * m + i] = 0.0
+        w[j] = 0.0
+        jj = _back_solve(a, m, indices, indz, zz, jj)
+        while True:
+            iteration += 1
+            if iteration >= maxiter:
+                info = 3
+                done = True
+                break
+            alpha = 2.0
+            for ip in range(indz):
+                k = indices[ip]
+                if zz[ip] <= 0.0:
+                    T = -x[k] / (zz[ip] - x[k])
+                    if alpha > T:
+                        alpha = T
+                        jj = ip
+            if alpha == 2.0:
+                break
+            for ip in range(indz):
+                k = indices[ip]
+                x[k] = x[k] + alpha * (zz[ip] - x[k])
+            i = indices[jj]
+            while True:
+                x[i] = 0.0
+                if jj != indz - 1:
+                    jj += 1
+                    for jr in range(jj, indz):
+                        ii = indices[jr]
+                        indices[jr - 1] = ii
+                        f = a[jr - 1 + ii * m]
+                        g = a[jr + ii * m]
+                        if g == 0.0:
+                            cc = 1.0 if f >= 0.0 else -1.0
+                            ss = 0.0
+                            rr = abs(f)
+                        elif f == 0.0:
+                            cc = 0.0
+                            ss = 1.0 if g >= 0.0 else -1.0
+                            rr = abs(g)
+                        else:
+                            hi = max(abs(f), abs(g))
+                            lo = min(abs(f), abs(g))
+                            rr = hi * np.sqrt(1.0 + (lo / hi) ** 2)
+                            cc = f / rr
+                            ss = g / rr
+                        a[jr - 1 + ii * m] = rr
+                        a[jr + ii * m] = 0.0
+                        for k in range(n):
+                            if k != ii:
+                                tmp = a[jr - 1 + k * m]
+                                a[jr - 1 + k * m] = cc * tmp + ss * a[jr + k * m]
+                                a[jr + k * m] = -ss * tmp + cc * a[jr + k * m]
+                        tmp = b[jr - 1]
+                        b[jr - 1] = cc * tmp + ss * b[jr]
+                        b[jr] = -ss * tmp + cc * b[jr]
+                indz -= 1
+                indices[indz] = i
+                nobreak = False
+                for jq in range(indz):
+                    jj = jq
+                    i = indices[jq]
+                    if x[i] <= 0.0:
+                        break
+                    if jq == indz - 1:
+                        nobreak = True
+                if nobreak:
+                    break
+                if indz == 0:
+                    break
+            zz[:] = b
+            jj = _back_solve(a, m, indices, indz, zz, jj)
+        if done:
+            break
+        for k in range(indz):
+            x[indices[k]] = zz[k]
+    if indz < m:
+        rnorm = _nrm2(b, indz, m - indz)
+    else:
+        rnorm = 0.0
+    return x, rnorm, info
+
+
+@njit
+def _apply_reflector(v, v0, tau, c, c0, length):
+    """``c[c0:c0+length] -= tau v (v^T c)`` with ``v = v[v0:v0+length]`` (dlarf, one column)."""
+    if tau == 0.0:
+        return
+    s = 0.0
+    for t in range(length):
+        s += v[v0 + t] * c[c0 + t]
+    s *= tau
+    for t in range(length):
+        c[c0 + t] -= s * v[v0 + t]
+
+
+@njit
+def _back_solve(a, m, indices, indz, zz, jj):
+    """The permuted triangular solve of NNLS, in ``zz``; returns the last column used."""
+    for k in range(indz):
+        ip = indz - 1 - k
+        if k != 0:
+            for i in range(ip + 1):
+                zz[i] = zz[i] - a[i + jj * m] * zz[ip + 1]
+        jj = indices[ip]
+        zz[ip] = zz[ip] / a[ip + jj * m]
+    return jj

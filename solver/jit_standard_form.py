@@ -27,13 +27,13 @@ def standardize_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, 
             if lb[i] == ub[i]:
                 me_tot += 1
             else:
-                mi_tot += np.isfinite(lb[i]) + np.isfinite(ub[i])
+                mi_tot += int(np.isfinite(lb[i])) + int(np.isfinite(ub[i]))
         if has_x[k]:
             for j in range(n):
                 if x_lb[k, j] == x_ub[k, j]:
                     me_tot += 1
                 else:
-                    mi_tot += np.isfinite(x_lb[k, j]) + np.isfinite(x_ub[k, j])
+                    mi_tot += int(np.isfinite(x_lb[k, j])) + int(np.isfinite(x_ub[k, j]))
     E = np.zeros((me_tot, n)); e = np.empty(me_tot)
     e_src = np.empty(me_tot, np.int64); e_idx = np.empty(me_tot, np.int64)
     G = np.zeros((mi_tot, n)); g = np.empty(mi_tot)

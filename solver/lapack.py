@@ -597,3 +597,62 @@ def lstsq_gelsy(a, b, rcond):
         work = np.empty(lwork)
         info = _dgelsy(m, n, 1, buf, m, rhs, ldb, jpvt, rc, rank, work, lwork)
     return rhs[:n].copy(), int(rank[0]), info
+
+
+# ---------------------------------------------------------------------- in-place wrappers
+# For the Newton forms (solver/jit_newton_system.py): the calls the numpy forms make
+# through scipy's f2py wrappers, on buffers in LAPACK's layout (a C-order ``(cols, ld)``
+# array is the Fortran ``ld x cols`` matrix), with the same routines, triangles and
+# workspace sizes; nothing is copied.
+@njit
+def potrf_upper(a):
+    """``dpotrf`` upper, in place, on the square C-order ``a`` (LAPACK reads ``a^T``; for a
+    symmetric ``a`` that is ``a``, as scipy's ``dpotrf(a.T, lower=0)``). Returns ``info``."""
+    n = a.shape[0]
+    if n == 0:
+        return 0
+    return _dpotrf(_U, n, a, n)
+
+
+@njit
+def potrs_upper(a, b):
+    """``dpotrs`` upper with the factor of :func:`potrf_upper`; ``b`` (n,) overwritten."""
+    n = a.shape[0]
+    if n == 0:
+        return 0
+    return _dpotrs(_U, n, 1, a, n, b, n)
+
+
+@njit
+def geqp3_inplace(buf, m, n, jpvt, tau, lwork):
+    """``dgeqp3`` of the Fortran ``m x n`` matrix held in the C-order ``buf`` (n, m), with
+    the workspace size ``lwork`` given (``jpvt`` int32 (n,), zero on entry; ``tau``
+    (min(m, n),)). Returns ``info``."""
+    if min(m, n) == 0:
+        for j in range(n):
+            jpvt[j] = j + 1
+        return 0
+    work = np.empty(max(lwork, 3 * n + 1))
+    return _dgeqp3(m, n, buf, m, jpvt, tau, work, max(lwork, 3 * n + 1))
+
+
+@njit
+def ormqr_inplace(qr_buf, m, tau, c, transpose, lwork):
+    """``Q^T c`` (``transpose``) or ``Q c`` in place, one vector ``c`` (m,), from the left
+    (``dormqr("L", ...)``, as scipy's f2py call with one column), ``qr_buf`` as left by
+    :func:`geqp3_inplace` (leading dimension ``m``). Returns ``info``."""
+    k = tau.shape[0]
+    if k == 0 or m == 0:
+        return 0
+    work = np.empty(max(lwork, 1))
+    return _dormqr(_L, _T if transpose else _N, m, 1, k, qr_buf, m, tau, c, m, work,
+                   max(lwork, 1))
+
+
+@njit
+def trtrs_upper_inplace(qr_buf, lda, r, b):
+    """``R y = b`` for the leading ``r x r`` upper triangle ``R`` of the Fortran matrix in
+    ``qr_buf`` (leading dimension ``lda``); ``b[:r]`` overwritten (``dtrtrs("U", "N")``)."""
+    if r == 0:
+        return 0
+    return _dtrtrs(_U, _N, _N, r, 1, qr_buf, lda, b, max(r, 1))
