@@ -218,8 +218,11 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         # higher row inactive, e.g. contacts already held: try its plain least-squares
         # step before any Newton iteration (one round, no active-set steps)
         first = it == 0 and ne == 0 and me > 0 and first_guess
-        attempt = options.polish and mi and (first or last or (compn < options.polish_trigger
-                                                               and compn < 0.1 * last_try))
+        # (a level of equalities alone is refined only at the cap, where explicit active
+        # rows can leave its Newton steps short of its tolerance: the Schur form on nearly
+        # dependent active rows stalls at a stationarity of 4e-7, 2e-9 of its gradient)
+        attempt = options.polish and (mi or (last and has_fixed)) and (
+            first or last or (compn < options.polish_trigger and compn < 0.1 * last_try))
         if attempt and not (first or last):
             # retrying an unchanged guess that failed before would only fail again
             current = np.concatenate(guessed_active_set(gamma, w, lam))
@@ -234,9 +237,13 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
                 # crossover: primal active-set steps with a ratio test, from the iterate
                 # shortened to keep every hard row, finish the level exactly
                 if ne < mi:
+                    z_h = _keep_hard_rows(z, A, r0, ne)
                     pp = polish_level(E, r_eq0, A, r0, gamma, row_scale,
-                                      _keep_hard_rows(z, A, r0, ne), w, lam, options, fixed,
+                                      z_h, w, lam, options, fixed,
                                       rounds=CROSSOVER_ROUNDS, ratio_test=True)
+                    if pp is None:
+                        pp = crossover_level(E, r_eq0, A, r0, gamma, row_scale, z_h, options,
+                                             fixed, rounds=CROSSOVER_ROUNDS)
                 else:
                     # elastic rows only: an active-set method with a line search on the
                     # one-sided objective (the steps above cycle there)

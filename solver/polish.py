@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 
 from scipy.linalg import lapack
@@ -48,14 +49,26 @@ class PolishedPoint:
     kkt_norm: float
 
 
-def _nonnegative_multipliers(C: np.ndarray, grad: np.ndarray, lam: np.ndarray) -> bool:
+def _nonnegative_multipliers(C: np.ndarray, grad: np.ndarray, lam: np.ndarray,
+                             fixed: np.ndarray | None = None) -> bool:
     """Set ``lam`` to non-negative multipliers with ``C^T lam = grad`` if they exist.
 
     Dependent saturated rows (more of them than free directions) have many
     multiplier vectors; the basic one from the QR may be negative where a
-    non-negative one exists. NNLS finds it, or proves there is none.
+    non-negative one exists. NNLS finds it, or proves there is none. With ``fixed``
+    rows (free multipliers, the Schur form's active rows) the equations are taken on
+    the orthogonal complement of their span: ``C^T lam = grad`` up to ``fixed^T mu``.
+    (Without this, the Schur form released such a row, broke it, took it back, and
+    cycled until the cap.)
     """
-    sol, res = scipy.optimize.nnls(C.T, grad, maxiter=20 * C.shape[0])
+    Ct = C.T
+    if fixed is not None and fixed.shape[0]:
+        q, rr, _ = scipy.linalg.qr(fixed.T, mode="economic", pivoting=True)
+        d = np.abs(np.diag(rr))
+        q = q[:, : int(np.count_nonzero(d > 1e-10 * d[0]))] if d.size and d[0] > 0 else q[:, :0]
+        Ct = Ct - q @ (q.T @ Ct)
+        grad = grad - q @ (q.T @ grad)
+    sol, res = scipy.optimize.nnls(Ct, grad, maxiter=20 * C.shape[0])
     if res > 1e-8 * (1.0 + float(np.linalg.norm(grad))):
         return False
     lam[:] = sol
@@ -120,6 +133,49 @@ class _GuessedRows:
         return self.d * upper_solve(self.qr[:r, :r], qtg)
 
 
+#: stationarity allowance for rounding, relative to the size of the terms that make up
+#: the residuals the gradient is formed from (a multiple of the machine epsilon)
+STAT_ROUNDING = 64 * np.finfo(float).eps
+
+
+def _rounding(E, r_eq0, A_V, r0_V, z) -> float:
+    """Rounding level of the one-sided gradient ``E^T r_eq + A_V^T min(r_V, 0)`` at ``z``.
+
+    Each residual ``r = a z + r0`` carries an error of order ``eps (|a| |z| + |r0|)``, and
+    the gradient ``|a|^T`` times that: on an ill-conditioned level far from its start
+    (violated rows of norm 1e-2 beside one of norm 1e3, ``|z|`` = 9e3) this is 8e-7,
+    while the gradient's own terms are 7e-2 (their 1e-8 share is 7e-10), so the exact
+    optimum of the right active set failed the check and the level ran into the cap.
+    """
+    az = np.abs(z)
+    out = 0.0
+    for M, m0 in ((E, r_eq0), (A_V, r0_V)):
+        if M.shape[0]:
+            aM = np.abs(M)
+            out = max(out, float(np.max(aM.T @ (aM @ az + np.abs(m0)), initial=0.0)))
+    return STAT_ROUNDING * out
+
+
+#: a candidate whose row terms ``|a| |z|`` exceed the rows' values at the start by this
+#: factor has drifted along the level's optimal set (see :func:`_far_from_start`)
+FAR_FROM_START = 1e3
+
+
+def _far_from_start(A, r0, z) -> bool:
+    """Whether ``z`` went far along directions the level's objective does not see.
+
+    A level whose optimal set is unbounded (a satisfied one-sided row, nothing else in
+    its direction) has its central path, and the interior point, run off along it: the
+    row's multiplier tends to 0 and the centring asks for ever larger slacks (level 1 of
+    a degenerate property-test problem ended at ``|z|`` = 5.6e10 with its rows' values
+    at the start below 3e2). The point is optimal, but every row of the lower levels then
+    cancels ten digits, and a hard row ended violated by 1e-5 of its norm.
+    """
+    if not A.shape[0]:
+        return False
+    return float(np.max(np.abs(A) @ np.abs(z))) > FAR_FROM_START * (1.0 + float(np.max(np.abs(r0))))
+
+
 def guessed_active_set(gamma: np.ndarray, w: np.ndarray, lam: np.ndarray):
     """The active set an interior point suggests: ``(saturated, violated)`` masks.
 
@@ -133,7 +189,7 @@ def guessed_active_set(gamma: np.ndarray, w: np.ndarray, lam: np.ndarray):
 
 def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
                  fixed=None, rounds: int = 3, guess=None,
-                 ratio_test: bool | None = None) -> PolishedPoint | None:
+                 ratio_test: bool | None = None, near_start: bool = True) -> PolishedPoint | None:
     """Try to turn an interior point into the exact optimum of the level.
 
     Parameters are those of :func:`solver.ipm.solve_level` plus the current
@@ -224,8 +280,12 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
             continue
         if nf and (np.abs(fixed @ (z - z0)) > 1e-9 * (1.0 + np.abs(fixed @ z0))).any():
             return None  # saturated rows inconsistent with the explicit active rows
-        if S.size and (r[S] < -feas_tol[S]).any():
-            return None  # dependent saturated rows the others push past their bound
+        if S.size and (r[S] < np.minimum(r0[S], 0.0) - feas_tol[S]).any():
+            # dependent saturated rows the others push past their bound; a row that
+            # started beyond it (a higher level's violation below the activation
+            # threshold) must only not end worse: the explicit active rows of the Schur
+            # form may fix its value, as the nullspace fixes (and drops) it in NIPM
+            return None
         r_eq = E @ z + r_eq0
         # the gradient of the one-sided penalties: a "violated" row the candidate left
         # on the right side of its bound (within the tolerance) contributes nothing
@@ -239,15 +299,17 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         lam_F, lam_S = mult[:nf], mult[nf:]
         if (lam_S < -1e-9 * (1.0 + np.max(np.abs(lam_S), initial=0.0))).any():
             # dependent rows: the basic multipliers may be negative where non-negative
-            # ones exist (only without fixed rows, whose sign is free); independent
-            # rows have unique multipliers
+            # ones exist (the fixed rows' multipliers have a free sign: they are
+            # projected out); independent rows have unique multipliers
             sub = np.zeros(int(np.count_nonzero(on)))
-            if (nf or rows.rank == S.size or not sub.size
-                    or not _nonnegative_multipliers(A[S[on]], grad, sub)):
+            if (rows.rank == nf + S.size or not sub.size
+                    or not _nonnegative_multipliers(A[S[on]], grad, sub, fixed)):
                 sat[S[lam_S < 0]] = False  # release every row pushing the wrong way
                 continue
             lam_S = np.zeros(S.size)
             lam_S[on] = sub
+            if nf:  # the fixed rows' share of what the saturated rows leave
+                lam_F = lstsq_min_norm(fixed.T, grad - A[S].T @ lam_S, options.rank_tol)
         lam_S = np.maximum(lam_S, 0.0)
         stat = grad - A[S].T @ lam_S
         if nf:
@@ -259,7 +321,17 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         # tick 559), and an allowance scaled by them accepted a stationarity error of
         # 3.6e-2 that left the level 2.4 % above its optimum
         terms = np.abs(E).T @ np.abs(r_eq) + np.abs(A[V]).T @ np.abs(np.minimum(r[V], 0.0))
-        if stat_n > 1e-8 * (1.0 + float(np.max(terms, initial=0.0))):
+        if stat_n > 1e-8 * (1.0 + float(np.max(terms, initial=0.0))) + _rounding(E, r_eq0, A[V], r0[V], z):
+            inside = viol & (r > 0.0)
+            if inside.any():
+                # "violated" rows the candidate left inside their bound (within the
+                # tolerance): the least-squares step counted them, the one-sided gradient
+                # does not. They leave the guess and the step is made again without them
+                # (a level whose objective is a row of norm 0.19 beside rows of norm
+                # 190..940 on their bounds: the candidate was rejected, and the level
+                # stopped on its scaled KKT test 1.3e-6 relative above its optimum)
+                viol &= ~inside
+                continue
             return None
         lam_new = np.zeros(A.shape[0])
         lam_new[S] = lam_S
@@ -268,6 +340,14 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         lam_new[V] = np.where(r[V] < -feas_tol[V], -r[V], 0.0)
         w_new = np.maximum(r, 0.0)
         w_new[S[on]] = 0.0
+        if near_start and _far_from_start(A, r0, z):
+            # the same active set, solved from the level's start: the point of the level's
+            # optimal set nearest to it, when it keeps every other row
+            near = polish_level(E, r_eq0, A, r0, gamma, row_scale, np.zeros_like(z), None, None,
+                                options, fixed, rounds=1, guess=(sat.copy(), viol.copy()),
+                                ratio_test=False, near_start=False)
+            if near is not None and np.abs(near.z).max() < np.abs(z).max():
+                return near
         return PolishedPoint(z=z, r_eq=r_eq, r=r, w=w_new, lam=lam_new, kkt_norm=stat_n)
     return None
 
