@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections import Counter
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import given, seed, settings
 from hypothesis import strategies as st
 
 from certificate import NotCertified, certify, exact_cascade, lex_equal
@@ -112,6 +112,33 @@ def test_solutions_are_certified_and_tie_with_an_exact_cascade():
     # the paper's method alone stalls where lower levels push on higher bounds (9-15 % of
     # this family at 100 iterations: issue 12); its capped results are still checked above
     assert stats["paper capped at 100"] <= 0.25 * paper, stats
+
+
+def test_capped_levels_are_rare_at_default_options():
+    """Issue 12, item 2: at the default options (cap 20) fewer than 1 in 1000 solves of
+    the degenerate family has a level at the cap, over every method. A fixed draw (seed 2,
+    500 problems x 4 methods): before the crossover with hard rows, the rounding allowance
+    of the refinement's stationarity test, the refined point nearest the level's start and
+    the Schur form's multipliers it had 4 of 2000 capped, now 0. Over 9000 problems (36000
+    solves, seven draws) the rate went from 1.5 to 0.4 per 1000 (/work/notes/issue12_capped.md).
+    """
+    stats = Counter()
+
+    @seed(2)
+    @settings(max_examples=500, **{**SETTINGS, "derandomize": False})
+    @given(hlsps())
+    def prop(problem):
+        levels, n = problem
+        for method in ("auto", "nf", "ls", "snf"):
+            res = solve(levels, method=method, n=n)
+            stats["total"] += 1
+            if res.status == "max_iter":
+                stats["capped"] += 1
+                stats[f"capped {method}"] += 1
+
+    prop()
+    assert stats["total"] >= 2000, stats
+    assert stats["capped"] < 0.001 * stats["total"], stats
 
 
 @settings(max_examples=150, **SETTINGS)

@@ -28,6 +28,32 @@ problems of up to 12 variables and 5 levels:
 * ``rounding_violation_activated``: a row violated by 4e-10 (norm 0.04) counted as
   violated, so the level's active set fixed it and the next level lost a direction (6 %
   worse).
+* ``inaccurate_dominated_level`` (once ``known/``, issue 12 item 3): a level whose
+  objective is a row of norm 0.19 while rows of norm 190..940 sit exactly on their
+  bounds; the refined candidate left two "violated" rows inside their bound and was
+  rejected, and the level stopped on its scaled KKT test at x off by 7e-9 on the wrong
+  side (f 1.3e-6 relative too large). Such rows now leave the guess and the step is made
+  again.
+
+Levels that stopped at the iteration cap of 20 at default options (``regressions/capped``,
+issue 12 item 2, from the degenerate property family ``hlsp_strategies.hlsps``); each now
+ends certified within the cap for every method:
+
+* ``crossover_cycle``: the level needs 21 iterations; at the cap the refinement guessed
+  one degenerate row wrong and its active-set steps cycled (auto, nf, ls, snf capped).
+* ``slow_pushed_level``: a level pushing on higher bounds needs 32 iterations; at the
+  cap the ratio-test steps failed and the monotone crossover was not tried with hard rows
+  (auto, ls capped, level 3 three times its optimum).
+* ``stationarity_rounding``: rows of norm 1e-2 beside one of 936, ``|z|`` = 9e3: the
+  exact optimum's stationarity is 7e-8 against an allowance of 1e-8 of 7e-2, while its
+  rounding level is 8e-7 (every method capped at KKT 4e-10).
+* ``far_optimal_set``: level 1's optimal set is unbounded along a one-sided row; the
+  central path ran off to ``|z|`` = 5.6e10, level 2 cancelled ten digits and broke a
+  level-1 row by 1e-5 of its norm (auto, ls capped, level 1 wrong by 7e-6 relative).
+* ``schur_dependent_saturated``: snf, dependent saturated rows with explicit active
+  rows: their basic multipliers were negative, a released row broke, came back, cycled.
+* ``schur_equalities_stall``: snf, a level of equalities on nearly dependent explicit
+  active rows stalled at a stationarity of 4e-7 (2e-9 relative) for every iteration.
 """
 
 from pathlib import Path
@@ -42,14 +68,18 @@ from solver import Level, solve
 DATA = Path(__file__).parent / "data" / "regressions"
 CASES = sorted(p.name[: -len(".hlsp.txt")] for p in DATA.glob("*.hlsp.txt"))
 WARM = sorted(p.stem for p in (DATA / "warm").glob("*.npz"))
+CAPPED = sorted(p.stem for p in (DATA / "capped").glob("*.npz"))
 METHODS = ["auto", "nf", "ls", "snf"]
 
 
 def test_all_regressions_present():
     assert CASES == ["centring_cycle", "far_scaled_rows", "schur_singular_c", "slow_feasibility"]
-    assert sorted(p.stem for p in (DATA / "known").glob("*.npz")) == ["inaccurate_dominated_level"]
-    assert WARM == ["degenerate_activation", "one_sided_gradient", "rounding_violation_activated",
-                    "violated_row_inside", "warm_one_sided_gradient", "zero_column_nnls"]
+    assert sorted(p.stem for p in (DATA / "known").glob("*.npz")) == []
+    assert WARM == ["degenerate_activation", "inaccurate_dominated_level", "one_sided_gradient",
+                    "rounding_violation_activated", "violated_row_inside",
+                    "warm_one_sided_gradient", "zero_column_nnls"]
+    assert CAPPED == ["crossover_cycle", "far_optimal_set", "schur_dependent_saturated",
+                      "schur_equalities_stall", "slow_pushed_level", "stationarity_rounding"]
 
 
 @pytest.mark.parametrize("path", problems(), ids=lambda p: p.name)
@@ -134,14 +164,12 @@ def _perturbed(levels, rng, eps):
     return out
 
 
-@pytest.mark.xfail(strict=False, reason="known limitation (issue 12, item 3): a level whose "
-                   "objective is a row of norm 0.19 while rows of norm 190..940 sit exactly "
-                   "on their bounds stops on its scaled KKT test at x off by 7e-9 on the "
-                   "wrong side of the optimum (f 1.3e-6 relative too large, certificate "
-                   "ratio 10); found by the property tests")
-@pytest.mark.parametrize("method", ["auto", "nf", "ls"])
-def test_known_inaccurate_dominated_level(method):
-    path = DATA / "known" / "inaccurate_dominated_level.npz"
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("case", CAPPED)
+def test_capped_level_regression(case, method):
+    """Default options (cap 20): no level at the cap, and the stored answer on every level."""
+    path = DATA / "capped" / f"{case}.npz"
     levels, n = load_problem(path)
     res = solve(levels, method=method, n=n)
-    check_against_reference(levels, res, load_reference(path), f"dominated level {method}")
+    assert res.success, f"{case} {method}: {res.message}"
+    check_against_reference(levels, res, load_reference(path), f"{case} {method}")
