@@ -168,12 +168,73 @@ def _far_from_start(A, r0, z) -> bool:
     its direction) has its central path, and the interior point, run off along it: the
     row's multiplier tends to 0 and the centring asks for ever larger slacks (level 1 of
     a degenerate property-test problem ended at ``|z|`` = 5.6e10 with its rows' values
-    at the start below 3e2). The point is optimal, but every row of the lower levels then
-    cancels ten digits, and a hard row ended violated by 1e-5 of its norm.
+    at the start below 3e2; another at 2e8). The point is optimal, but every row of the
+    lower levels then cancels ten digits: a hard row ended violated by 1e-5 of its norm,
+    and the next level's IPM, started 1e8 away from its optimum, ran into the cap with
+    its objective 1e9 times too large.
     """
     if not A.shape[0]:
         return False
     return float(np.max(np.abs(A) @ np.abs(z))) > FAR_FROM_START * (1.0 + float(np.max(np.abs(r0))))
+
+
+#: active-set rounds of :func:`_toward_start`
+TOWARD_START_ROUNDS = 10
+
+
+def _toward_start(E, r_eq0, A, r0, gamma, row_scale, z, z0, O, V, S, fixed, sat, viol,
+                  options) -> PolishedPoint | None:
+    """The accepted point ``z`` moved back towards the level's start, within its optimal set.
+
+    The same active set solved from the start (``z = 0``, the minimum-norm solution) has
+    the same residuals on the level's rows: every point between the two is optimal for the
+    guess. The point moves towards it as far as the rows outside the guess allow (a ratio
+    test); a row that blocks is held on its bound and the nearest point is solved again
+    (a primal active-set method for the point of the optimal set nearest the start, a few
+    rounds). The end point is checked again (one round of :func:`polish_level`) and
+    returned when it passed and is nearer the start.
+    """
+    nf = 0 if fixed is None else fixed.shape[0]
+    o0 = np.concatenate((r_eq0, r0[V])) if V.size else r_eq0
+    free = ~(sat | viol)
+    hold = np.zeros(A.shape[0], dtype=bool)
+    a_norm = np.sqrt(np.einsum("ij,ij->i", A, A))
+    z_cur = z
+    for _ in range(TOWARD_START_ROUNDS):
+        H = np.concatenate((S, hold.nonzero()[0]))
+        if nf or H.size:
+            C, c, norms = A[H], -r0[H], a_norm[H]
+            if nf:
+                C = np.vstack((fixed, C))
+                c = np.concatenate((fixed @ z0, c))
+                norms = np.concatenate((np.sqrt(np.einsum("ij,ij->i", fixed, fixed)), norms))
+            z_near = _GuessedRows(C, norms, None, options.rank_tol).step(O, o0, c, options.rank_tol)
+        elif O.shape[0]:
+            z_near = lstsq_min_norm(O, -o0, options.rank_tol)
+        else:
+            z_near = np.zeros_like(z)
+        d = z_near - z_cur
+        if not np.isfinite(d).all():
+            return None
+        r = A @ z_cur + r0
+        s = A @ d
+        block = (free & ~hold & (s < 0.0)).nonzero()[0]
+        t = 1.0
+        if block.size:
+            tb = np.maximum(r[block], 0.0) / -s[block]
+            t = min(1.0, float(np.min(tb)))
+        z_cur = z_near if t >= 1.0 else z_cur + t * d  # (no cancellation at the end)
+        if t >= 1.0:
+            break
+        hold[block[tb <= t + 1e-12]] = True
+    if z_cur is z:
+        return None
+    near = polish_level(E, r_eq0, A, r0, gamma, row_scale, z_cur, None, None, options, fixed,
+                        rounds=1, guess=(sat.copy(), viol.copy()), ratio_test=False,
+                        near_start=False)
+    if near is not None and np.abs(near.z).max() < np.abs(z).max():
+        return near
+    return None
 
 
 def guessed_active_set(gamma: np.ndarray, w: np.ndarray, lam: np.ndarray):
@@ -341,12 +402,9 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         w_new = np.maximum(r, 0.0)
         w_new[S[on]] = 0.0
         if near_start and _far_from_start(A, r0, z):
-            # the same active set, solved from the level's start: the point of the level's
-            # optimal set nearest to it, when it keeps every other row
-            near = polish_level(E, r_eq0, A, r0, gamma, row_scale, np.zeros_like(z), None, None,
-                                options, fixed, rounds=1, guess=(sat.copy(), viol.copy()),
-                                ratio_test=False, near_start=False)
-            if near is not None and np.abs(near.z).max() < np.abs(z).max():
+            near = _toward_start(E, r_eq0, A, r0, gamma, row_scale, z, z0, O, V, S, fixed,
+                                 sat, viol, options)
+            if near is not None:
                 return near
         return PolishedPoint(z=z, r_eq=r_eq, r=r, w=w_new, lam=lam_new, kkt_norm=stat_n)
     return None

@@ -119,8 +119,8 @@ def test_capped_levels_are_rare_at_default_options():
     the degenerate family has a level at the cap, over every method. A fixed draw (seed 2,
     500 problems x 4 methods): before the crossover with hard rows, the rounding allowance
     of the refinement's stationarity test, the refined point nearest the level's start and
-    the Schur form's multipliers it had 4 of 2000 capped, now 0. Over 9000 problems (36000
-    solves, seven draws) the rate went from 1.5 to 0.4 per 1000 (/work/notes/issue12_capped.md).
+    the Schur form's multipliers it had 4 of 2000 capped, now 0. Over seven draws (11000
+    problems, 44000 solves) the rate went from 1.05 to 0.34 per 1000 (issue 12 notes).
     """
     stats = Counter()
 

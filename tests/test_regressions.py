@@ -50,6 +50,13 @@ ends certified within the cap for every method:
 * ``far_optimal_set``: level 1's optimal set is unbounded along a one-sided row; the
   central path ran off to ``|z|`` = 5.6e10, level 2 cancelled ten digits and broke a
   level-1 row by 1e-5 of its norm (auto, ls capped, level 1 wrong by 7e-6 relative).
+* ``far_optimal_set_blocked``: as ``far_optimal_set`` (level 1 at ``|z|`` = 2e8), but the
+  point nearest the start breaks rows: the refined point moves back along the optimal set
+  by a ratio test, holding the rows that block. Before, level 2 started 1e8 away from its
+  optimum and stopped at the cap with f 1e9 times too large (auto, ls).
+* ``far_pushed_level``: level 1 with a contradictory pair runs to ``|z|`` = 1.9e5; level 2
+  then stopped at the cap for every method, nf 6.4 and snf 2.4 times (relative) above its
+  optimum.
 * ``schur_dependent_saturated``: snf, dependent saturated rows with explicit active
   rows: their basic multipliers were negative, a released row broke, came back, cycled.
 * ``schur_equalities_stall``: snf, a level of equalities on nearly dependent explicit
@@ -78,7 +85,8 @@ def test_all_regressions_present():
     assert WARM == ["degenerate_activation", "inaccurate_dominated_level", "one_sided_gradient",
                     "rounding_violation_activated", "violated_row_inside",
                     "warm_one_sided_gradient", "zero_column_nnls"]
-    assert CAPPED == ["crossover_cycle", "far_optimal_set", "schur_dependent_saturated",
+    assert CAPPED == ["crossover_cycle", "far_optimal_set", "far_optimal_set_blocked",
+                      "far_pushed_level", "schur_dependent_saturated",
                       "schur_equalities_stall", "slow_pushed_level", "stationarity_rounding"]
 
 
