@@ -218,10 +218,12 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         # higher row inactive, e.g. contacts already held: try its plain least-squares
         # step before any Newton iteration (one round, no active-set steps)
         first = it == 0 and ne == 0 and me > 0 and first_guess
-        # (a level of equalities alone is refined only at the cap, where explicit active
-        # rows can leave its Newton steps short of its tolerance: the Schur form on nearly
-        # dependent active rows stalls at a stationarity of 4e-7, 2e-9 of its gradient)
-        attempt = options.polish and (mi or (last and has_fixed)) and (
+        # (a level of equalities alone is refined only at the cap, where its regularised
+        # Newton steps can stop short of its tolerance: the Schur form on nearly dependent
+        # active rows stalls at a stationarity of 4e-7, 2e-9 of its gradient; on rows of
+        # norm 4e-3 beside 6e2 its regularisation of 1e-10 makes the steps converge
+        # linearly, by a factor 0.6 per iteration, KKT 3.5e-10 after 20)
+        attempt = options.polish and (mi or last) and (
             first or last or (compn < options.polish_trigger and compn < 0.1 * last_try))
         if attempt and not (first or last):
             # retrying an unchanged guess that failed before would only fail again

@@ -59,6 +59,10 @@ ends certified within the cap for every method:
   optimum.
 * ``schur_dependent_saturated``: snf, dependent saturated rows with explicit active
   rows: their basic multipliers were negative, a released row broke, came back, cycled.
+* ``schur_regularised_equalities``: snf, one level of two equalities of norms 4e-3 and
+  6e2: the Schur form's regularisation (1e-10) makes its Newton steps converge by a
+  factor 0.6 per iteration, KKT 3.5e-10 after 20 (the refinement now finishes a level of
+  equalities at the cap).
 * ``schur_equalities_stall``: snf, a level of equalities on nearly dependent explicit
   active rows stalled at a stationarity of 4e-7 (2e-9 relative) for every iteration.
 """
@@ -87,7 +91,8 @@ def test_all_regressions_present():
                     "warm_one_sided_gradient", "zero_column_nnls"]
     assert CAPPED == ["crossover_cycle", "far_optimal_set", "far_optimal_set_blocked",
                       "far_pushed_level", "schur_dependent_saturated",
-                      "schur_equalities_stall", "slow_pushed_level", "stationarity_rounding"]
+                      "schur_equalities_stall", "schur_regularised_equalities",
+                      "slow_pushed_level", "stationarity_rounding"]
 
 
 @pytest.mark.parametrize("path", problems(), ids=lambda p: p.name)
