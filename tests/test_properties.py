@@ -120,7 +120,8 @@ def test_capped_levels_are_rare_at_default_options():
     500 problems x 4 methods): before the crossover with hard rows, the rounding allowance
     of the refinement's stationarity test, the refined point nearest the level's start and
     the Schur form's multipliers it had 4 of 2000 capped, now 0. Over seven draws (11000
-    problems, 44000 solves) the rate went from 1.05 to 0.34 per 1000 (issue 12 notes).
+    problems, 44000 solves) the rate went from 0.84 to 0.11 per 1000, all of the rest snf;
+    ``capcount.py`` (the notes' script) from 10 of 4000 and 24 of 8000 to none.
     """
     stats = Counter()
 
