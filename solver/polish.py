@@ -382,7 +382,8 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         # tick 559), and an allowance scaled by them accepted a stationarity error of
         # 3.6e-2 that left the level 2.4 % above its optimum
         terms = np.abs(E).T @ np.abs(r_eq) + np.abs(A[V]).T @ np.abs(np.minimum(r[V], 0.0))
-        if stat_n > 1e-8 * (1.0 + float(np.max(terms, initial=0.0))) + _rounding(E, r_eq0, A[V], r0[V], z):
+        allowed = 1e-8 * (1.0 + float(np.max(terms, initial=0.0)))
+        if stat_n > allowed + _rounding(E, r_eq0, A[V], r0[V], z):
             inside = viol & (r > 0.0)
             if inside.any():
                 # "violated" rows the candidate left inside their bound (within the
