@@ -31,13 +31,12 @@ import numpy as np
 
 from . import nipm
 from .jit import JIT_ENABLED
-from .jit_nipm import solve_packed_ipm as solve_packed   # the whole solve (not the
-# prototype's warm-only jit_nipm.solve_packed, which solver.packed calls)
-from .level import validate_levels
+from .jit_nipm import solve_packed_ipm as solve_packed   # the whole solve
+from .level import Level, validate_levels
 from .options import Options
-from .level import Level
-from .result import LevelResult, Result
+from .result import Result
 from .threads import limit_blas_threads
+from .packed import PackedLevels, PackedResult, PackedWarmStart
 from .warm_start import WarmStart
 
 __all__ = ["solve", "FALLBACKS", "compiled_path_enabled"]
@@ -46,7 +45,7 @@ log = logging.getLogger(__name__)
 
 #: why solves went to the numpy solver (counts since import)
 FALLBACKS = {"cold": 0, "nnls": 0, "factorization": 0, "invalid": 0, "disabled": 0,
-             "guess_failed": 0, "no_guess": 0}
+             "capped": 0}
 _BROKEN = []  # the exception of a failed compile, if any
 
 
@@ -56,11 +55,11 @@ def compiled_path_enabled() -> bool:
     if flag == "0" or _BROKEN:
         return False
     return flag == "1" or JIT_ENABLED
-_REASON = {1: "guess_failed", 2: "nnls", 3: "no_guess", 4: "invalid", 5: "factorization"}
+
+
+_REASON = {2: "nnls", 4: "invalid", 5: "factorization"}
 _METHOD = {"auto": 0, "nf": 1, "ls": 2}
 _DEFAULT = Options()
-_NAMES = ("nf", "ls")
-_STATUS = (None, "converged", "max_iter")
 
 
 def _ok(a, shape):
@@ -182,19 +181,57 @@ def solve(levels, method="auto", options=None, n=None, warm_start=None) -> Resul
     levels_v = levels if (n is not None and _plain(levels, n)) else None
     if levels_v is None:       # the full validation (conversions, messages)
         levels_v, n = validate_levels(levels, n)
-    packed = pack(levels_v, n)
+    packed = PackedLevels(n, *pack(levels_v, n), names=[lv.name for lv in levels_v],
+                          has_eq=[lv.A_eq is not None for lv in levels_v],
+                          has_in=[lv.A_in is not None for lv in levels_v])
+    return _solve_compiled(packed, method, options, warm_start, levels, t0)
+
+
+@limit_blas_threads
+def solve_packed_levels(packed: PackedLevels, method: str = "auto",
+                        options: Options | None = None,
+                        warm_start: WarmStart | None = None) -> Result:
+    """:func:`solve` of levels already packed (:class:`solver.packed.PackedLevels`,
+    float64 arrays of the right shapes): no ``Level`` objects, no validation or packing
+    on the compiled path (its call checks the values; invalid ones, and whatever the
+    compiled path does not take, go to the numpy solver with the levels as ``Level``
+    views, which names the problem)."""
+    options = _DEFAULT if options is None else options
+    if (method not in _METHOD or not isinstance(options, Options) or options.multipliers
+            or not (warm_start is None or isinstance(warm_start, WarmStart))
+            or not compiled_path_enabled()):
+        return solve(packed.levels(), method, options, packed.n, warm_start)
+    return _solve_compiled(packed, method, options, warm_start, None, time.perf_counter())
+
+
+def _solve_compiled(packed: PackedLevels, method, options, warm_start, levels, t0) -> Result:
+    """The compiled call on packed levels, the numpy solver where it cannot finish."""
+    n = packed.n
     opt = _OPT if options is _DEFAULT else _options_array(options)
+    warm = warm_start._packed if type(warm_start) is PackedWarmStart else pack_warm(warm_start)
     try:
-        fout, iout = solve_packed(n, *packed, *pack_warm(warm_start), _METHOD[method], opt)
+        fout, iout = solve_packed(n, *packed.arrays(), *warm, _METHOD[method], opt)
     except Exception as exc:  # a compile failure (numba, LAPACK symbols): numpy from now on
         _BROKEN.append(exc)
         log.warning("solver: the compiled core failed (%s: %s); the numpy solver takes "
                     "every solve from now on", type(exc).__name__, exc)
-        return nipm.solve.__wrapped__(levels, method, options, n, warm_start)
+        return nipm.solve.__wrapped__(packed.levels() if levels is None else levels, method,
+                                      options, n, warm_start)
     if iout[0] != 0:           # 4: invalid values: the numpy solver raises the message
         FALLBACKS[_REASON[int(iout[0])]] += 1
-        return nipm.solve.__wrapped__(levels, method, options, n, warm_start)
-    return _result(levels_v, n, fout, iout, packed, options, time.perf_counter() - t0)
+        return nipm.solve.__wrapped__(packed.levels() if levels is None else levels, method,
+                                      options, n, warm_start)
+    res = PackedResult(packed, fout, iout, time.perf_counter() - t0, options.max_iter)
+    if not res.success and options.polish:
+        # a level stopped at the cap: the numpy solver solves again (its crossover
+        # finishes a level the compiled one leaves capped on tests/data/regressions/
+        # capped/schur_dependent_saturated with ls, where the twins run as plain Python
+        # agree with it: a difference of the compiled code not found yet; capped levels
+        # are rare, under 1 in 1000 solves)
+        FALLBACKS["capped"] += 1
+        return nipm.solve.__wrapped__(packed.levels() if levels is None else levels, method,
+                                      options, n, warm_start)
+    return res
 
 
 def _options_array(options: Options) -> np.ndarray:
@@ -205,71 +242,3 @@ def _options_array(options: Options) -> np.ndarray:
 
 
 _OPT = _options_array(_DEFAULT)   # (writeable: a read-only array is another type to numba)
-
-
-def _differs_in_compiled(options: Options) -> bool:
-    """Options the prototype's warm-only entry (``jit_nipm.solve_packed``, called by
-    :mod:`solver.packed`) does not read: it takes rank_tol and the activation threshold."""
-    d = _DEFAULT
-    return (options.tol != d.tol or options.regularization != d.regularization
-            or options.tol_complementarity != d.tol_complementarity
-            or options.fraction_to_boundary != d.fraction_to_boundary
-            or options.max_iter != d.max_iter or options.polish_trigger != d.polish_trigger)
-
-
-def _result(levels, n, fout, iout, packed, options, t0):
-    L = len(levels)
-    x = fout[:n]
-    eq_off, in_off, has_x = packed[2], packed[6], packed[9]
-    out = []
-    sat, viol = [], []
-    p, q = 2, n + 2 * L
-    ints = iout.tolist()
-    capped = []
-    iterations = 0
-    for k, lv in enumerate(levels):
-        lr = LevelResult(name=lv.name)
-        st, form, nr, nv, its = ints[p:p + 5]
-        p += 5
-        lr.n_remaining, lr.n_virtual, lr.iterations = nr, nv, its
-        iterations += its
-        lr.kkt_norm = float(fout[n + k])
-        lr.f = float(fout[n + L + k])
-        if st:
-            lr.status, lr.method = _STATUS[st], _NAMES[form]
-            if st == 2:
-                capped.append(k + 1)
-        arrs = []
-        for _ in range(5):
-            c = ints[p]
-            arrs.append(iout[p + 1:p + 1 + c] if c >= 0 else None)
-            p += 1 + max(c, 0)
-        lr.active_eq, lr.active_in, lr.active_bounds = arrs[0], arrs[1], arrs[2]
-        if arrs[3] is not None:
-            while len(sat) < k:
-                sat.append(np.zeros(0, np.int64)); viol.append(np.zeros(0, np.int64))
-            sat.append(arrs[3]); viol.append(arrs[4])
-        me, mi = eq_off[k + 1] - eq_off[k], in_off[k + 1] - in_off[k]
-        if lv.A_eq is not None:
-            lr.eq_residual = fout[q:q + me]
-        q += me
-        if lv.A_in is not None:
-            lr.in_violation = fout[q:q + mi]
-        q += mi
-        if has_x[k]:
-            lr.bound_violation = fout[q:q + n]
-            q += n
-        out.append(lr)
-    ws = WarmStart.__new__(WarmStart)
-    ws.saturated, ws.violated = sat, viol
-    if capped:   # nipm._make_result's wording
-        status = "max_iter"
-        message = (f"levels {capped} stopped at the iteration cap ({options.max_iter}); "
-                   "their optimality is not certified")
-    else:
-        status = "solved"
-        message = f"solved {L} levels in {iterations} Newton iterations"
-    res = Result(x=x, success=not capped, status=status, message=message, levels=out,
-                 iterations=iterations, time=t0, multipliers=None)
-    res.warm_start = ws
-    return res

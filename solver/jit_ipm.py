@@ -185,8 +185,9 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
                 break
         last = it == max_iter
         first = it == 0 and ne == 0 and me > 0 and first_guess
-        attempt = polish and mi > 0 and (first or last or (compn < trigger
-                                                           and compn < 0.1 * last_try))
+        # (a level of equalities alone is refined at the cap only, see solver.ipm)
+        attempt = polish and (mi > 0 or last) and (first or last or (compn < trigger
+                                                                     and compn < 0.1 * last_try))
         current = failed_guess
         if attempt and not (first or last):
             gs, gv = guessed_active_set(ne, w, lam)
@@ -207,6 +208,9 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
                     st, pz, pre, pr, pw, pl, pk = polish_level(
                         E, r_eq0, A, r0, ne, row_scale, zk, w, lam, False, sat_guess,
                         viol_guess, True, rank_tol, CROSSOVER_ROUNDS)
+                    if st == 0:
+                        st, pz, pre, pr, pw, pl, pk = crossover_level(
+                            E, r_eq0, A, r0, ne, row_scale, zk, rank_tol, CROSSOVER_ROUNDS)
                 else:
                     st, pz, pre, pr, pw, pl, pk = crossover_level(
                         E, r_eq0, A, r0, ne, row_scale, z, rank_tol, CROSSOVER_ROUNDS)

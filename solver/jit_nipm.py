@@ -3,20 +3,19 @@
 :func:`solve_packed_ipm` (issue 11, steps 4-5) standardises the packed levels, runs the
 level loop (projection, the interior point of each level with its refinement, crossover
 and retry (:mod:`solver.jit_ipm`), virtual level, nullspace update, inactive set) and the
-result's residuals, cold or warm-started. :func:`solve_packed` is the prototype's entry
-(the warm path alone, status 1 / 3 where the interior point would run), kept for
-:mod:`solver.packed`. Both return two arrays:
+result's residuals, cold or warm-started. It returns two arrays:
 
 * ``fout`` (float64): ``x (n)``, ``kkt (L)``, ``f (L)``, then per level its ``eq_residual``,
   ``in_violation`` and (if it has bounds) ``bound_violation``;
 * ``iout`` (int64): ``[status, level]`` then per level ``[status, method, n_remaining,
-  n_virtual, (iterations,) c, active_eq (c), c, active_in (c), c, active_bounds (c), c,
-  saturated keys (c), c, violated keys (c)]`` (``c = -1``: not recorded; the iterations
-  only from :func:`solve_packed_ipm`; level status 1 converged, 2 stopped at the cap).
+  n_virtual, iterations, c, active_eq (c), c, active_in (c), c, active_bounds (c), c,
+  saturated keys (c), c, violated keys (c)]`` (``c = -1``: not recorded; level status 1
+  converged, 2 stopped at the cap). :func:`solver.packed.PackedResult` decodes them.
 
-``status != 0``: the numpy solver must take the solve (1: the warm guess failed and 3: no
-guess, :func:`solve_packed` only; 2: NNLS reached its iteration cap, where scipy raises;
-4: invalid values; 5: the normal equations did not factorise).
+``status != 0``: the numpy solver must take the solve (2: NNLS reached its iteration cap,
+where scipy raises; 4: invalid values; 5: the normal equations did not factorise). The
+loop's ``warm_only`` mode (the warm path alone, 4 integers per level, status 1 / 3 where
+the interior point would run) is the prototype's; nothing calls it now.
 """
 
 from __future__ import annotations
@@ -69,19 +68,6 @@ def valid_packed(A_eq, b_eq, A_in, lb, ub, x_lb, x_ub, has_x):
                 if np.isnan(a) or np.isnan(b) or a == np.inf or b == -np.inf or a > b:
                     return False
     return True
-
-
-@njit
-def solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
-                 ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, rank_tol, xi):
-    """The warm path alone (the prototype's entry, used by :mod:`solver.packed`): status 1
-    where a warm guess fails (the interior point would run), 3 where a level has no guess;
-    four integers per level (no iteration count). Default options but ``rank_tol`` and
-    the activation threshold ``xi``."""
-    opt = np.array([1e-10, 1e-13, xi, rank_tol, 1e-12, 0.995, 1e-2, 20.0, 1.0])
-    return _solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
-                         ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, opt,
-                         True)
 
 
 @njit

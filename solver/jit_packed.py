@@ -76,16 +76,21 @@ def trust_region_packed(eq_off, in_off, x_lb, x_ub, has_x, half):
 
 @njit
 def warm_record(iout, L):
-    """The warm-start record in the compiled call's layout, ``(levels, s, so, v, vo)``
-    (see :func:`solver.core.pack_warm`), read from its integer output (see
-    :mod:`solver.jit_nipm`)."""
-    # first pass: which levels recorded, how many keys
+    """From the compiled call's integer output (see :mod:`solver.jit_nipm`: five integers
+    per level, then its five length-prefixed row lists): the warm-start record in the
+    call's layout ``(levels, s, so, v, vo)`` (see :func:`solver.core.pack_warm`), the
+    Newton iterations of all levels, and how many levels stopped at the cap."""
     p = 2
     last = -1
     n_s = 0
     n_v = 0
+    its = 0
+    capped = 0
     for k in range(L):
-        p += 4
+        if iout[p] == 2:
+            capped += 1
+        its += iout[p + 4]
+        p += 5
         for j in range(5):
             c = iout[p]
             if j == 3 and c >= 0:
@@ -103,7 +108,7 @@ def warm_record(iout, L):
     a = 0
     b = 0
     for k in range(L):
-        p += 4
+        p += 5
         for j in range(5):
             c = iout[p]
             if k < m:
@@ -117,7 +122,7 @@ def warm_record(iout, L):
         if k < m:
             so[k + 1] = a
             vo[k + 1] = b
-    return m, s, so, v, vo
+    return m, s, so, v, vo, its, capped
 
 
 @njit

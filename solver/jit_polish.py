@@ -125,11 +125,112 @@ def guessed_active_set(n_elastic, w, lam):
 def polish_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, sat_guess,
                  viol_guess, ratio_test, rank_tol, rounds):
     """:func:`solver.polish.polish_level` without explicit active rows: from ``z0``, the
-    guess (``has_guess``) or the one ``w``, ``lam`` suggest (priorities by confidence).
+    guess (``has_guess``) or the one ``w``, ``lam`` suggest (priorities by confidence);
+    an accepted point that ran far along the level's optimal set is moved back towards
+    the start (:func:`_toward_start`, as in the numpy twin).
 
     Returns ``(status, z, r_eq, r, w, lam, kkt_norm)``; status 1 accepted, 0 none passed,
     -1 NNLS reached its iteration cap (scipy raises there: the caller falls back).
     """
+    st, z, r_eq, r, w_new, lam_new, kk, sat, viol, S, V = _polish_rounds(
+        E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, sat_guess, viol_guess,
+        ratio_test, rank_tol, rounds)
+    if st == 1 and _far_from_start(A, r0, z):
+        moved, z_near = _toward_start(E, r_eq0, A, r0, z, V, S, sat, viol, rank_tol)
+        if moved:
+            st2, z2, r_eq2, r2, w2, lam2, kk2, _, _, _, _ = _polish_rounds(
+                E, r_eq0, A, r0, n_elastic, row_scale, z_near, w, lam, True, sat.copy(),
+                viol.copy(), False, rank_tol, 1)
+            if st2 == 1 and np.abs(z2).max() < np.abs(z).max():
+                return st2, z2, r_eq2, r2, w2, lam2, kk2
+    return st, z, r_eq, r, w_new, lam_new, kk
+
+
+#: see solver.polish.STAT_ROUNDING, FAR_FROM_START, TOWARD_START_ROUNDS
+STAT_ROUNDING = 64 * np.finfo(np.float64).eps
+FAR_FROM_START = 1e3
+TOWARD_START_ROUNDS = 10
+
+
+@njit
+def _rounding(E, r_eq0, AV, r0V, z):
+    """:func:`solver.polish._rounding`: rounding level of the one-sided gradient."""
+    az = np.abs(z)
+    out = 0.0
+    if E.shape[0]:
+        aM = np.abs(E)
+        v = np.ascontiguousarray(aM.T) @ (aM @ az + np.abs(r_eq0))
+        out = max(out, v.max() if v.size else 0.0)
+    if AV.shape[0]:
+        aM = np.abs(AV)
+        v = np.ascontiguousarray(aM.T) @ (aM @ az + np.abs(r0V))
+        out = max(out, v.max() if v.size else 0.0)
+    return STAT_ROUNDING * out
+
+
+@njit
+def _far_from_start(A, r0, z):
+    """:func:`solver.polish._far_from_start`."""
+    if A.shape[0] == 0:
+        return False
+    v = np.abs(A) @ np.abs(z)
+    return v.max() > FAR_FROM_START * (1.0 + np.abs(r0).max())
+
+
+@njit
+def _toward_start(E, r_eq0, A, r0, z, V, S, sat, viol, rank_tol):
+    """:func:`solver.polish._toward_start` without explicit active rows: the point of
+    the same active set nearest the start, as far as the rows outside the guess allow
+    (rows that block are held, a few rounds). Returns ``(moved, z_near)``; the caller
+    checks it (one round of :func:`_polish_rounds`)."""
+    mi, nr = A.shape
+    Ec = np.ascontiguousarray(E)
+    AV = gather_rows(A, V)
+    O = np.vstack((Ec, AV)) if V.size else Ec
+    o0 = np.concatenate((r_eq0, r0[V])) if V.size else r_eq0.copy()
+    free = ~(sat | viol)
+    hold = np.zeros(mi, np.bool_)
+    a_norm = row_norms(A)
+    z_cur = z.copy()
+    empty = np.zeros(0)
+    for _ in range(TOWARD_START_ROUNDS):
+        H = np.concatenate((S, np.nonzero(hold)[0]))
+        if H.size:
+            C = gather_rows(A, H)
+            c = -r0[H]
+            qr, tau, grank, grows, gd = guessed_rows(C, a_norm[H], rank_tol, False, empty)
+            z_near = guessed_step(qr, tau, grank, grows, gd, O, o0, c, rank_tol)
+        elif O.shape[0]:
+            z_near = lstsq_min_norm(O, -o0, rank_tol)
+        else:
+            z_near = np.zeros(nr)
+        d = z_near - z_cur
+        if not np.all(np.isfinite(d)):
+            return False, z
+        r = A @ z_cur + r0
+        sd = A @ d
+        block = np.nonzero(free & ~hold & (sd < 0.0))[0]
+        t = 1.0
+        tb = np.zeros(block.size)
+        if block.size:
+            for i in range(block.size):
+                tb[i] = max(r[block[i]], 0.0) / -sd[block[i]]
+            t = min(1.0, tb.min())
+        if t >= 1.0:
+            z_cur = z_near
+            break
+        z_cur = z_cur + t * d
+        for i in range(block.size):
+            if tb[i] <= t + 1e-12:
+                hold[block[i]] = True
+    return True, z_cur
+
+
+@njit
+def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, sat_guess,
+                   viol_guess, ratio_test, rank_tol, rounds):
+    """The active-set rounds of :func:`polish_level`; also returns the final guess
+    ``sat``, ``viol`` and its rows ``S``, ``V``."""
     mi, nr = A.shape
     me = E.shape[0]
     elastic = np.zeros(mi, np.bool_)
@@ -200,8 +301,10 @@ def polish_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, s
             continue
         if S.size:
             for i in S:
-                if r[i] < -feas_tol[i]:
-                    return 0, z, r_eq0, r, r, r, 0.0
+                # dependent saturated rows pushed past their bound; a row that started
+                # beyond it must only not end worse (see solver.polish.polish_level)
+                if r[i] < min(r0[i], 0.0) - feas_tol[i]:
+                    return 0, z, r_eq0, r, r, r, 0.0, sat, viol, S, V
         r_eq = Ec @ z + r_eq0 if me else r_eq0.copy()
         rV = np.minimum(r[V], 0.0)
         grad = np.zeros(nr)
@@ -232,7 +335,7 @@ def polish_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, s
             Con = gather_rows(A, S[on])
             sol, res, ninfo = nnls(Con, grad, 20 * Con.shape[0])
             if ninfo == 3:
-                return -1, z, r_eq0, r, r, r, 0.0    # scipy raises: the numpy solver says so
+                return -1, z, r_eq0, r, r, r, 0.0, sat, viol, S, V    # scipy raises
             if res > 1e-8 * (1.0 + np.sqrt(grad @ grad)):
                 for i in range(S.size):
                     if lam_S[i] < 0:
@@ -251,8 +354,13 @@ def polish_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, s
             terms += np.ascontiguousarray(np.abs(AV).T) @ np.abs(rV)
         # the gradient's terms only, not the multipliers' (see polish.polish_level)
         tmax = terms.max() if nr else 0.0
-        if stat_n > 1e-8 * (1.0 + max(tmax, 0.0)):
-            return 0, z, r_eq, r, r, r, stat_n
+        if stat_n > 1e-8 * (1.0 + max(tmax, 0.0)) + _rounding(Ec, r_eq0, AV, r0[V], z):
+            inside = viol & (r > 0.0)
+            if inside.any():
+                # "violated" rows left inside their bound: out of the guess, step again
+                viol &= ~inside
+                continue
+            return 0, z, r_eq, r, r, r, stat_n, sat, viol, S, V
         lam_new = np.zeros(mi)
         lam_new[S] = lam_S
         for i in V:
@@ -261,8 +369,9 @@ def polish_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, s
         for i in range(S.size):
             if on[i]:
                 w_new[S[i]] = 0.0
-        return 1, z, r_eq, r, w_new, lam_new, stat_n
-    return 0, z_cur, r_eq0, r_cur, r_cur, r_cur, 0.0
+        return 1, z, r_eq, r, w_new, lam_new, stat_n, sat, viol, S, V
+    return 0, z_cur, r_eq0, r_cur, r_cur, r_cur, 0.0, sat, viol, np.nonzero(sat)[0], \
+        np.nonzero(viol)[0]
 
 
 @njit

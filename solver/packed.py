@@ -3,7 +3,7 @@
 :class:`PackedLevels` holds every level's rows stacked (``A_eq``, ``b_eq`` with level
 offsets ``eq_off``; ``A_in``, ``lb``, ``ub`` with ``in_off``; per-level bounds ``x_lb``,
 ``x_ub`` of shape ``(L, n)`` and ``has_x``), the layout of
-:func:`solver.jit_nipm.solve_packed`. It is a sequence of :class:`~solver.level.Level`
+:func:`solver.jit_nipm.solve_packed_ipm`. It is a sequence of :class:`~solver.level.Level`
 (views into the arrays, built on first access), so that it goes wherever a list of
 levels goes; the real-time controller (:class:`solver.sequential.Controller`) keeps it
 packed from the linearisation to the compiled solve: the trust-region level is prepended
@@ -16,13 +16,11 @@ to the compiled core without building or validating ``Level`` objects.
 from __future__ import annotations
 
 import os
-import time
 from typing import Sequence
 
 import numpy as np
 
-from . import core, nipm
-from .jit_nipm import solve_packed
+from . import core
 from .jit_packed import objectives_packed, trust_region_packed, warm_record
 from .level import Level
 from .options import Options
@@ -59,17 +57,27 @@ class PackedLevels(Sequence):
     """
 
     __slots__ = ("n", "A_eq", "b_eq", "eq_off", "A_in", "lb", "ub", "in_off", "x_lb", "x_ub",
-                 "has_x", "names", "_levels")
+                 "has_x", "names", "has_eq", "has_in", "_levels")
 
     def __init__(self, n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
-                 names=None) -> None:
+                 names=None, has_eq=None, has_in=None) -> None:
         self.n = int(n)
         self.A_eq, self.b_eq, self.eq_off = A_eq, b_eq, eq_off
         self.A_in, self.lb, self.ub, self.in_off = A_in, lb, ub, in_off
         self.x_lb, self.x_ub, self.has_x = x_lb, x_ub, has_x
         L = len(eq_off) - 1
         self.names = tuple(names) if names is not None else (None,) * L
+        # whether a level has an A_eq (A_in) block at all, rows or none (default: rows)
+        self.has_eq = has_eq
+        self.has_in = has_in
         self._levels: list[Level] | None = None
+
+    def _blocks(self) -> tuple[list, list]:
+        e, i = self.eq_off.tolist(), self.in_off.tolist()
+        L = len(e) - 1
+        he = [e[k + 1] > e[k] for k in range(L)] if self.has_eq is None else list(self.has_eq)
+        hi = [i[k + 1] > i[k] for k in range(L)] if self.has_in is None else list(self.has_in)
+        return he, hi
 
     # ------------------------------------------------------------------ sequence of Level
 
@@ -87,11 +95,12 @@ class PackedLevels(Sequence):
         if self._levels is None:
             out = []
             e, i = self.eq_off.tolist(), self.in_off.tolist()
+            he, hi = self._blocks()
             for k, name in enumerate(self.names):
                 lvl = Level(name=name)
-                if e[k + 1] > e[k]:
+                if he[k]:
                     lvl.A_eq, lvl.b_eq = self.A_eq[e[k]:e[k + 1]], self.b_eq[e[k]:e[k + 1]]
-                if i[k + 1] > i[k]:
+                if hi[k]:
                     lvl.A_in = self.A_in[i[k]:i[k + 1]]
                     lvl.lb, lvl.ub = self.lb[i[k]:i[k + 1]], self.ub[i[k]:i[k + 1]]
                 if self.has_x[k]:
@@ -101,7 +110,7 @@ class PackedLevels(Sequence):
         return self._levels
 
     def arrays(self) -> tuple:
-        """The arguments of :func:`solver.jit_nipm.solve_packed` after ``n``."""
+        """The arguments of :func:`solver.jit_nipm.solve_packed_ipm` after ``n``."""
         return (self.A_eq, self.b_eq, self.eq_off, self.A_in, self.lb, self.ub, self.in_off,
                 self.x_lb, self.x_ub, self.has_x)
 
@@ -156,7 +165,8 @@ class PackedLevels(Sequence):
             e, g, x_lb, x_ub, has_x = trust_region_packed(self.eq_off, self.in_off, self.x_lb,
                                                           self.x_ub, self.has_x, half)
             return PackedLevels(n, self.A_eq, self.b_eq, e, self.A_in, self.lb, self.ub, g,
-                                x_lb, x_ub, has_x, ("trust region",) + self.names)
+                                x_lb, x_ub, has_x, ("trust region",) + self.names,
+                                *self._prepend_blocks())
         lo, up = -half, half
         x_lb = np.empty((len(self) + 1, n))
         x_ub = np.empty_like(x_lb)
@@ -175,68 +185,62 @@ class PackedLevels(Sequence):
         x_lb[0], x_ub[0] = lo, up
         return PackedLevels(n, self.A_eq, self.b_eq, np.concatenate(([0], self.eq_off)),
                             self.A_in, self.lb, self.ub, np.concatenate(([0], self.in_off)),
-                            x_lb, x_ub, has_x, ("trust region",) + self.names)
+                            x_lb, x_ub, has_x, ("trust region",) + self.names,
+                            *self._prepend_blocks())
+
+    def _prepend_blocks(self) -> tuple:
+        """``has_eq``, ``has_in`` with the trust-region level (no rows) in front."""
+        if self.has_eq is None and self.has_in is None:
+            return None, None
+        he, hi = self._blocks()
+        return (False, *he), (False, *hi)
 
 
 def pack_levels(levels: Sequence[Level], n: int) -> PackedLevels:
     """Pack validated levels (float64 arrays of the right shapes, see
     :func:`solver.level.validate_levels`)."""
-    return PackedLevels(n, *core.pack(levels, n), names=[lv.name for lv in levels])
+    return PackedLevels(n, *core.pack(levels, n), names=[lv.name for lv in levels],
+                        has_eq=[lv.A_eq is not None for lv in levels],
+                        has_in=[lv.A_in is not None for lv in levels])
 
 
 def solve_packed_levels(packed: PackedLevels, method: str = "auto",
                         options: Options | None = None,
                         warm_start: WarmStart | None = None) -> Result:
     """:func:`solver.solve` of packed levels: the same answer and
-    :class:`~solver.result.Result`, without ``Level`` objects on the compiled path.
-
-    The compiled call gets the arrays as they are; its result is decoded lazily
-    (``x``, the status and the warm-start record at once, the per-level
-    :class:`~solver.result.LevelResult` list on first access). Whatever the compiled
-    path does not take (see :mod:`solver.core`) goes to :func:`solver.solve` with the
-    levels as ``Level`` views.
-    """
-    options = core._DEFAULT if options is None else options
-    if (warm_start is None or method not in core._METHOD or not isinstance(options, Options)
-            or options.multipliers or not options.polish
-            or not isinstance(warm_start, WarmStart)
-            or options != core._DEFAULT and core._differs_in_compiled(options)
-            or not core.compiled_path_enabled()):
-        return core.solve(packed.levels(), method, options, packed.n, warm_start)
-    t0 = time.perf_counter()
-    warm = warm_start._packed if type(warm_start) is PackedWarmStart \
-        else core.pack_warm(warm_start)
-    try:
-        fout, iout = solve_packed(packed.n, *packed.arrays(), *warm, core._METHOD[method],
-                                  options.rank_tol, options.activation_threshold)
-    except Exception:  # a compile failure: core.solve reports it and takes over
-        return core.solve(packed.levels(), method, options, packed.n, warm_start)
-    if iout[0] != 0:
-        core.FALLBACKS[core._REASON[int(iout[0])]] += 1
-        return nipm.solve.__wrapped__(packed.levels(), method, options, packed.n, warm_start)
-    return PackedResult(packed, fout, iout, time.perf_counter() - t0)
+    :class:`~solver.result.Result`, without ``Level`` objects on the compiled path
+    (see :func:`solver.core.solve_packed_levels`)."""
+    return core.solve_packed_levels(packed, method, options, warm_start)
 
 
 class PackedResult(Result):
-    """A :class:`~solver.result.Result` decoded from the compiled call's two arrays:
-    ``x``, the status and the warm-start record at once, ``levels`` on first access."""
+    """A :class:`~solver.result.Result` decoded from the compiled call's two arrays
+    (layout: :mod:`solver.jit_nipm`): ``x``, the status, the iteration count and the
+    warm-start record at once, ``levels`` (and a capped solve's message) on first
+    access."""
 
     def __init__(self, packed: PackedLevels, fout: np.ndarray, iout: np.ndarray,
-                 elapsed: float) -> None:
+                 elapsed: float, max_iter: int = 20) -> None:
         L, n = len(packed), packed.n
+        m, s, so, v, vo, its, capped = warm_record(iout, L)
         self.x = fout[:n]
-        self.success, self.status = True, "solved"
-        self.message = f"solved {L} levels in 0 Newton iterations"
-        self.iterations, self.time, self.multipliers = 0, elapsed, None
-        self._packed, self._fout, self._iout = packed, fout, iout
-        self.warm_start = PackedWarmStart(warm_record(iout, L))
+        self.success = capped == 0
+        self.status = "solved" if capped == 0 else "max_iter"
+        self.iterations, self.time, self.multipliers = its, elapsed, None
+        self._packed, self._fout, self._iout, self._max_iter = packed, fout, iout, max_iter
+        self.warm_start = PackedWarmStart((m, s, so, v, vo))
+        if capped == 0:
+            self.message = f"solved {L} levels in {its} Newton iterations"
 
     def __getattr__(self, name):
         if name == "levels":
-            if not hasattr(self, "_starts"):
-                self._starts = _level_starts(self._iout.tolist(), len(self._packed))
             self.levels = self._decode_levels()
             return self.levels
+        if name == "message":   # nipm._make_result's wording
+            capped = [k + 1 for k, lr in enumerate(self.levels) if lr.status == "max_iter"]
+            self.message = (f"levels {capped} stopped at the iteration cap ({self._max_iter}); "
+                            "their optimality is not certified")
+            return self.message
         raise AttributeError(name)
 
     def _decode_levels(self) -> list[LevelResult]:
@@ -244,29 +248,29 @@ class PackedResult(Result):
         L, n = len(packed), packed.n
         ints = iout.tolist()
         eq_off, in_off, has_x = packed.eq_off.tolist(), packed.in_off.tolist(), packed.has_x
+        he, hi = packed._blocks()
         out = []
-        q = n + 2 * L
+        p, q = 2, n + 2 * L
         for k in range(L):
-            p = self._starts[k]
             lr = LevelResult(name=packed.names[k])
-            st, form, nr, nv = ints[p:p + 4]
-            p += 4
-            lr.n_remaining, lr.n_virtual = nr, nv
+            st, form, nr, nv, its = ints[p:p + 5]
+            p += 5
+            lr.n_remaining, lr.n_virtual, lr.iterations = nr, nv, its
             lr.kkt_norm = float(fout[n + k])
             lr.f = float(fout[n + L + k])
             if st:
-                lr.status, lr.method = "converged", _NAMES[form]
+                lr.status, lr.method = _STATUS[st], _NAMES[form]
             arrs = []
-            for _ in range(3):
+            for _ in range(5):
                 c = ints[p]
                 arrs.append(iout[p + 1:p + 1 + c] if c >= 0 else None)
                 p += 1 + max(c, 0)
-            lr.active_eq, lr.active_in, lr.active_bounds = arrs
+            lr.active_eq, lr.active_in, lr.active_bounds = arrs[0], arrs[1], arrs[2]
             me, mi = eq_off[k + 1] - eq_off[k], in_off[k + 1] - in_off[k]
-            if me:
+            if he[k]:
                 lr.eq_residual = fout[q:q + me]
             q += me
-            if mi:
+            if hi[k]:
                 lr.in_violation = fout[q:q + mi]
             q += mi
             if has_x[k]:
@@ -292,17 +296,6 @@ class PackedWarmStart(WarmStart):
         raise AttributeError(name)
 
 
-def _level_starts(ints: list, L: int) -> list:
-    """Where each level's record starts in the compiled call's integer output."""
-    starts, p = [], 2
-    for _ in range(L):
-        starts.append(p)
-        p += 4
-        for _ in range(5):
-            p += 1 + max(ints[p], 0)
-    return starts
-
-
 def compiled_glue() -> bool:
     """Whether the packed helpers run compiled (:mod:`solver.jit_packed`): numba
     compiles (not ``NUMBA_DISABLE_JIT``), ``HLSP_COMPILED`` was not ``0`` when this
@@ -319,3 +312,4 @@ _GLUE = core.JIT_ENABLED and os.environ.get("HLSP_COMPILED", "").strip() != "0"
 
 _Z1 = np.zeros(0)
 _NAMES = ("nf", "ls")
+_STATUS = (None, "converged", "max_iter")

@@ -267,9 +267,11 @@ def test_floating_base_out_of_reach_converges_to_a_lexicographic_optimum(floatin
     robot, q0, placement = hum.robot, hum.q0, hum.placement
     feet, hand = (hum.left_foot, hum.right_foot), hum.right_hand
     lo, hi = robot.lower_position_limit, robot.upper_position_limit
-    # 96 iterations with the numpy solver, 159 with the compiled warm path: the HLSPs on
-    # the way are ill-conditioned (Newton curvatures down to 1e-4), so answers that agree
-    # to 1e-9 in f but 2 % in x send the iteration along another path to the same optimum
+    # 96 iterations with the numpy solver and with the compiled core (which passes
+    # transposes as views, so that BLAS rounds as in numpy); the HLSPs on the way are
+    # ill-conditioned (Newton curvatures down to 1e-4): answers that agree to 1e-9 in f
+    # but 2 % in x (a copied transpose: another gemv kernel) sent the iteration along
+    # another path to the same optimum, in 159 to 308 iterations
     res = prob.solve(q0, None, max_iter=300)
     assert res.status == "converged", res.message
     assert res.levels[1].residual_norm < 1e-8 and res.levels[2].residual_norm < 1e-8
