@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from .jit import njit
+from .jit_nullspace import qr_rank
 from . import lapack
 
 NF, LS = 0, 1
@@ -95,12 +96,7 @@ def factor(form, E, A, EtE, d, reg, rank_tol):
     jpvt = np.zeros(max(nr, 1), np.int32)
     lwork = max(1, 2 * nr + (nr + 1) * 32)
     lapack.geqp3_inplace(buf, m, nr, jpvt, tau, lwork)
-    rank = 0
-    if k and buf[0, 0] != 0.0:
-        d0 = abs(buf[0, 0])
-        for i in range(k):
-            if abs(buf[i, i]) > rank_tol * d0:
-                rank += 1
+    rank = qr_rank(buf, k, rank_tol)
     perm = jpvt[:nr].astype(np.int64) - 1
     return buf, sq, tau[:k].copy(), perm, rank, 0
 

@@ -13,9 +13,7 @@ result's residuals, cold or warm-started. It returns two arrays:
   converged, 2 stopped at the cap). :func:`solver.packed.PackedResult` decodes them.
 
 ``status != 0``: the numpy solver must take the solve (2: NNLS reached its iteration cap,
-where scipy raises; 4: invalid values; 5: the normal equations did not factorise). The
-loop's ``warm_only`` mode (the warm path alone, 4 integers per level, status 1 / 3 where
-the interior point would run) is the prototype's; nothing calls it now.
+where scipy raises; 4: invalid values; 5: the normal equations did not factorise).
 """
 
 from __future__ import annotations
@@ -24,7 +22,7 @@ import numpy as np
 
 from .jit import njit
 from .jit_active_set import add, new_inactive, remove
-from .jit_ipm import OPT_MAX_ITER, OPT_POLISH, OPT_RANK_TOL, OPT_XI, retry_level, solve_level
+from .jit_ipm import OPT_POLISH, OPT_RANK_TOL, OPT_XI, retry_level
 from .jit_polish import gather_rows
 from .jit_standard_form import SRC_BOUND, SRC_EQ, SRC_IN, standardize_packed
 from .jit_subspace import add_active, choose_method, project, scale_of
@@ -77,15 +75,13 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
     interior point where a level needs it; options in ``opt`` (see
     :data:`solver.jit_ipm.OPT`); five integers per level (the fifth: Newton iterations)."""
     return _solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
-                         ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, opt,
-                         False)
+                         ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, opt)
 
 
 @njit
 def _solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
-                  ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, opt,
-                  warm_only):
-    ni = 4 if warm_only else 5      # integers per level before its row lists
+                  ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, opt):
+    ni = 5      # integers per level before its row lists
     rank_tol = opt[OPT_RANK_TOL]
     xi = opt[OPT_XI]
     polish = opt[OPT_POLISH] != 0.0
@@ -192,24 +188,10 @@ def _solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x
         if has_guess:
             sat_g[mi:] = member(hard_keys, sat_keys[sat_off[k]:sat_off[k + 1]])
             viol_g[:mi] = member(own_keys, viol_keys[viol_off[k]:viol_off[k + 1]])
-        if warm_only and not (me == 0 and mt and np.all(r0 >= 0.0)) \
-                and not (has_guess and mt):
-            iout[0] = 3        # the prototype's entry: no guess, the interior point is needed
-            iout[1] = k
-            return np.zeros(0), iout[:p]
-        if warm_only and not (me == 0 and mt and np.all(r0 >= 0.0)):
-            opt_w = opt.copy()
-            opt_w[OPT_MAX_ITER] = -1.0      # the warm guess only (see solve_level)
-            status, z, r_eq, r, w, lam, its, kk, converged, used = solve_level(
-                E_level, e_level, A, r0, mi, row_scale, form, opt_w, has_guess, sat_g, viol_g,
-                False)
-            if status == 0 and not converged:
-                status = 1
-        else:
-            status, z, r_eq, r, w, lam, its, kk, converged, used = retry_level(
-                E_level, e_level, A, r0, mi, row_scale, form, opt, has_guess, sat_g, viol_g)
+        status, z, r_eq, r, w, lam, its, kk, converged, used = retry_level(
+            E_level, e_level, A, r0, mi, row_scale, form, opt, has_guess, sat_g, viol_g)
         if status != 0:
-            iout[0] = 2 if status == -1 else (1 if status == 1 else 5)
+            iout[0] = 2 if status == -1 else 5
             iout[1] = k
             return np.zeros(0), iout[:p]
         if used >= 0:

@@ -59,6 +59,19 @@ def lstsq_min_norm(M, b, rank_tol):
 
 
 @njit
+def qr_rank(qr, k, rank_tol):
+    """Numerical rank of a pivoted QR: diagonal entries of R above ``rank_tol |R_00|``
+    among the first ``k``."""
+    rank = 0
+    if k and abs(qr[0, 0]) > 0:
+        d0 = abs(qr[0, 0])
+        for i in range(k):
+            if abs(qr[i, i]) > rank_tol * d0:
+                rank += 1
+    return rank
+
+
+@njit
 def nullspace_basis(AN, row_norms_in, rank_tol):
     """Nullspace basis ``Z`` of ``AN`` (see :func:`solver.nullspace.nullspace_basis`).
 
@@ -76,13 +89,7 @@ def nullspace_basis(AN, row_norms_in, rank_tol):
     for i in range(keep.size):
         An[i] = AN[keep[i]] / pn[keep[i]]
     qr, tau, perm, info = lapack.geqp3(An)
-    k = min(keep.size, nr)
-    rank = 0
-    if k and abs(qr[0, 0]) > 0:
-        d0 = abs(qr[0, 0])
-        for i in range(k):
-            if abs(qr[i, i]) > rank_tol * d0:
-                rank += 1
+    rank = qr_rank(qr, min(keep.size, nr), rank_tol)
     if rank == 0:
         return empty, 0
     Z = np.zeros((nr, nr - rank))

@@ -13,7 +13,7 @@ import numpy as np
 
 from .jit import njit
 from . import lapack
-from .jit_nullspace import lstsq_min_norm, row_norms, upper_solve
+from .jit_nullspace import lstsq_min_norm, qr_rank, row_norms, upper_solve
 
 
 @njit
@@ -47,13 +47,7 @@ def guessed_rows(C, norms, rank_tol, has_prio, priority):
         for j in range(C.shape[1]):
             Cd[j, i] = C[i, j] * d[i]
     qr, tau, perm, info = lapack.geqp3(Cd)
-    k = tau.size
-    rank = 0
-    if k and abs(qr[0, 0]) > 0:
-        d0 = abs(qr[0, 0])
-        for i in range(k):
-            if abs(qr[i, i]) > rank_tol * d0:
-                rank += 1
+    rank = qr_rank(qr, tau.size, rank_tol)
     piv = perm[:rank]
     return qr, tau, rank, ok[piv], d[piv]
 
