@@ -20,11 +20,59 @@ def choose_method(n_r, m_inactive, m_eq, m_in):
 
 
 @njit
+def times_basis(M, N, out):
+    """``out = M N`` (see :func:`solver.subspace.times_basis`): rows with one entry give
+    a scaled row of ``N``, a square ``N`` is the identity, the rest is one product."""
+    m, n = M.shape
+    r = N.shape[1]
+    if m == 0:
+        return
+    if n == r:
+        out[:, :] = M
+        return
+    first = np.empty(m, np.int64)     # the column of a row's one entry, -1: none, -2: more
+    n_single = 0
+    for i in range(m):
+        first[i] = -1
+        for j in range(n):
+            if M[i, j] != 0.0:
+                if first[i] >= 0:
+                    first[i] = -2
+                    break
+                first[i] = j
+        if first[i] >= 0:
+            n_single += 1
+    if n_single == 0:
+        out[:, :] = np.ascontiguousarray(M) @ N
+        return
+    dense = np.empty(m, np.int64)
+    nd = 0
+    for i in range(m):
+        col = first[i]
+        if col >= 0:
+            a = M[i, col]
+            for c in range(r):
+                out[i, c] = a * N[col, c]
+        elif col == -1:
+            out[i, :] = 0.0
+        else:
+            dense[nd] = i
+            nd += 1
+    if nd:
+        D = np.empty((nd, n))
+        for t in range(nd):
+            D[t, :] = M[dense[t]]
+        PD = D @ N
+        for t in range(nd):
+            out[dense[t], :] = PD[t]
+
+
+@njit
 def project(M, norms, N, n_scale, n_cols, out):
     """``out = M N`` with rows / columns at rounding noise set to zero."""
     if M.shape[0] == 0:
         return
-    out[:, :] = np.ascontiguousarray(M) @ N
+    times_basis(M, N, out)
     if out.shape[1] and N.shape[1] < N.shape[0]:
         nmax = 0.0
         for i in range(norms.size):
@@ -61,7 +109,8 @@ def implied_row(P, c, own):
 @njit
 def add_active(N, rows, norms, dependency, has_dep, own, rank_tol):
     """The updated ``N`` (or ``N`` itself) and its scale / column norms."""
-    AN = np.ascontiguousarray(rows) @ N
+    AN = np.empty((rows.shape[0], N.shape[1]))
+    times_basis(rows, N, AN)
     if has_dep:
         p = implied_row(AN, dependency, own)
         if p >= 0:
@@ -70,7 +119,9 @@ def add_active(N, rows, norms, dependency, has_dep, own, rank_tol):
     Z, rank = nullspace_basis(AN, norms, rank_tol)
     if rank == 0:
         return N, False
-    return N @ Z, True
+    NZ = np.empty((N.shape[0], Z.shape[1]))
+    times_basis(N, Z, NZ)
+    return NZ, True
 
 
 @njit

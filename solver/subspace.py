@@ -20,7 +20,7 @@ from scipy.linalg import lapack
 from .newton_system import LeastSquaresForm, NormalForm, SchurForm
 from .nullspace import NullspaceStage, lstsq_basic, nullspace_basis
 
-__all__ = ["NullspaceSubspace", "SchurSubspace", "choose_method"]
+__all__ = ["NullspaceSubspace", "SchurSubspace", "choose_method", "times_basis"]
 
 #: relative size below which a projected row counts as rounding noise
 NOISE = 1e-11
@@ -62,6 +62,38 @@ def implied_row(P: np.ndarray, c: np.ndarray, own: int) -> int:
     if np.linalg.norm(P.T @ c) > DEPENDENCY_TOL * total:
         return -1
     return p
+
+
+def times_basis(M: np.ndarray, N: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """The product ``M N`` of rows and a nullspace basis, cheap where the rows are bounds.
+
+    Most inequality rows of a robot's HLSP are bounds (a trust region, joint limits)
+    or rows with a single entry: such a row ``a e_j`` gives ``a N_j`` (row ``j`` of
+    ``N`` scaled), exactly what the matrix product gives (the other terms are exact
+    zeros), without its ``n`` multiplications per entry. A square ``N`` is the
+    identity (no row is active yet: :meth:`NullspaceSubspace.add_active` only ever
+    shrinks it), and the product is ``M`` itself. The other rows go through one matrix
+    product. :func:`solver.jit_subspace.times_basis` is the compiled twin.
+    """
+    m, n = M.shape
+    if out is None:
+        out = np.empty((m, N.shape[1]))
+    if N.shape[0] == N.shape[1]:
+        out[...] = M
+        return out
+    nz = M != 0.0
+    count = nz.sum(axis=1)
+    single = count == 1
+    if not single.any():
+        return np.matmul(M, N, out=out)
+    rows = single.nonzero()[0]
+    cols = nz[rows].argmax(axis=1)
+    out[rows] = M[rows, cols, None] * N[cols]
+    out[count == 0] = 0.0
+    rest = (count > 1).nonzero()[0]
+    if rest.size:
+        out[rest] = M[rest] @ N
+    return out
 
 
 def choose_method(n_r: int, m_inactive: int, m_eq: int, m_in: int) -> str:
@@ -119,7 +151,7 @@ class NullspaceSubspace:
         ``norms`` are the rows' norms (computed when not given); ``out`` receives
         the result.
         """
-        P = np.matmul(M, self.N, out=out)
+        P = times_basis(M, self.N, out=out)
         if P.shape[0] and P.shape[1] and self.N.shape[1] < self.N.shape[0]:
             if norms is None:
                 norms = np.sqrt(np.einsum("ij,ij->i", M, M))
@@ -159,7 +191,7 @@ class NullspaceSubspace:
         """
         if rows.shape[0] == 0 or self.n_free == 0:
             return
-        AN = rows @ self.N
+        AN = times_basis(rows, self.N)
         if dependency is not None:
             p = implied_row(AN, dependency, own)
             if p >= 0:
@@ -171,7 +203,7 @@ class NullspaceSubspace:
             return
         if self.keep_stages:
             self.stages.append(_Stage(ns, rows, owner, self.N))
-        self.N = self.N @ ns.Z
+        self.N = times_basis(self.N, ns.Z)
         self._n_scale = max(1.0, float(np.abs(self.N).max(initial=0.0)))
         self._n_cols = np.sqrt(np.einsum("ij,ij->j", self.N, self.N))  # |N e_j|
 
