@@ -271,6 +271,8 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
             z = z_cur.copy()
         r = A @ z + r0
         broken = (r < neg_tol) & ~(sat | viol)
+        if have_rows and grank == nr and np.any(broken & hard_row):
+            break   # a vertex that breaks a hard row: a wrong guess (see solver.polish)
         if broken.any():
             viol |= broken & elastic
             hard = broken & hard_row

@@ -454,9 +454,10 @@ def ormqr(qr, tau, c, transpose=False):
     info = 0
     if k > 0 and p > 0:
         tr = _N if transpose else _T
-        work = np.empty(1)
-        _dormqr(_R, tr, p, m, k, a, m, tau, out, p, work, -1)
-        lwork = max(int(work[0]), 1)
+        # the workspace the numpy solver gives (64 per column): below 130 columns LAPACK
+        # then applies the reflectors one by one, 2-3 times faster than its blocked code
+        # on these sizes (which the optimal size of a workspace query selects)
+        lwork = 64 * p
         work = np.empty(lwork)
         info = _dormqr(_R, tr, p, m, k, a, m, tau, out, p, work, lwork)
     return out, info

@@ -311,6 +311,13 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
         r = A @ z + r0
         # KKT check of the level's convex problem; on failure, one active-set step
         broken = (r < neg_tol) & ~(sat | viol)
+        if rows is not None and rows.rank == A.shape[1] and (broken & hard_row).any():
+            # the enforced rows fix every remaining variable and that vertex breaks a
+            # hard row: a wrong guess. The steps from here hop between vertices (the
+            # pivoted subset trades one row per round), which ended accepted in none of
+            # the case set's, nor the push's refinements (on the push of hierarchy B
+            # they were 390 of 1775 rounds, the slowest ticks'): the IPM takes over
+            return None
         if broken.any():  # rows outside the guess must hold: they join it
             viol |= broken & elastic
             hard = broken & hard_row
