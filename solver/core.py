@@ -44,8 +44,7 @@ __all__ = ["solve", "FALLBACKS", "compiled_path_enabled"]
 log = logging.getLogger(__name__)
 
 #: why solves went to the numpy solver (counts since import)
-FALLBACKS = {"cold": 0, "nnls": 0, "factorization": 0, "invalid": 0, "disabled": 0,
-             "capped": 0}
+FALLBACKS = {"cold": 0, "nnls": 0, "factorization": 0, "invalid": 0, "disabled": 0}
 _BROKEN = []  # the exception of a failed compile, if any
 
 
@@ -221,17 +220,7 @@ def _solve_compiled(packed: PackedLevels, method, options, warm_start, levels, t
         FALLBACKS[_REASON[int(iout[0])]] += 1
         return nipm.solve.__wrapped__(packed.levels() if levels is None else levels, method,
                                       options, n, warm_start)
-    res = PackedResult(packed, fout, iout, time.perf_counter() - t0, options.max_iter)
-    if not res.success and options.polish:
-        # a level stopped at the cap: the numpy solver solves again (its crossover
-        # finishes a level the compiled one leaves capped on tests/data/regressions/
-        # capped/schur_dependent_saturated with ls, where the twins run as plain Python
-        # agree with it: a difference of the compiled code not found yet; capped levels
-        # are rare, under 1 in 1000 solves)
-        FALLBACKS["capped"] += 1
-        return nipm.solve.__wrapped__(packed.levels() if levels is None else levels, method,
-                                      options, n, warm_start)
-    return res
+    return PackedResult(packed, fout, iout, time.perf_counter() - t0, options.max_iter)
 
 
 def _options_array(options: Options) -> np.ndarray:

@@ -140,10 +140,21 @@ def polish_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, s
     return st, z, r_eq, r, w_new, lam_new, kk
 
 
-#: see solver.polish.STAT_ROUNDING, FAR_FROM_START, TOWARD_START_ROUNDS
+#: see solver.polish.STAT_ROUNDING, FAR_FROM_START, TOWARD_START_ROUNDS, FIRST_PRIORITY
 STAT_ROUNDING = 64 * np.finfo(np.float64).eps
+FIRST_PRIORITY = 1e4
 FAR_FROM_START = 1e3
 TOWARD_START_ROUNDS = 10
+
+
+@njit
+def _on_bound(r, r0, feas_tol):
+    """Saturated rows on their bound (may carry a multiplier): within ``feas_tol`` of 0,
+    or, having started beyond it (``r0 < 0``), of their start (solver.polish._on_bound)."""
+    on = np.empty(r.size, np.bool_)
+    for i in range(r.size):
+        on[i] = abs(r[i]) <= feas_tol[i] or (r0[i] < 0.0 and abs(r[i] - r0[i]) <= feas_tol[i])
+    return on
 
 
 @njit
@@ -245,6 +256,9 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
         sat &= r_cur <= feas_tol
     a_norm = row_norms(A)
     Ec = np.ascontiguousarray(E)
+    # saturated rows a step pushed past their bound: enforced first since (polish.py)
+    first = np.zeros(mi)
+    has_first = False
     for _ in range(rounds):
         S = np.nonzero(sat)[0]
         V = np.nonzero(viol)[0]
@@ -258,9 +272,15 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
         if have_rows:
             C = gather_rows(A, S)
             c = -r_cur[S]
-            if has_guess:
+            if has_guess and not has_first:
                 qr, tau, grank, grows, gd = guessed_rows(C, a_norm[S], rank_tol, False,
                                                          confidence)
+            elif has_guess:
+                qr, tau, grank, grows, gd = guessed_rows(C, a_norm[S], rank_tol, True,
+                                                         first[S])
+            elif has_first:
+                qr, tau, grank, grows, gd = guessed_rows(C, a_norm[S], rank_tol, True,
+                                                         confidence[S] + first[S])
             else:
                 qr, tau, grank, grows, gd = guessed_rows(C, a_norm[S], rank_tol, True,
                                                          confidence[S])
@@ -288,17 +308,33 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
             else:
                 sat |= hard
             continue
+        z_last, r_last = z_cur, r_cur
         z_cur, r_cur = z, r
         released = viol & (r > feas_tol)
         if released.any():
             viol &= ~released
             continue
         if S.size:
+            # dependent saturated rows pushed past their bound; a row that started
+            # beyond it must only not end worse (see solver.polish.polish_level): they
+            # are enforced first in the next round, from the point before this step;
+            # if they were already, none passed
+            n_pushed = 0
+            again = False
             for i in S:
-                # dependent saturated rows pushed past their bound; a row that started
-                # beyond it must only not end worse (see solver.polish.polish_level)
                 if r[i] < min(r0[i], 0.0) - feas_tol[i]:
+                    n_pushed += 1
+                    if not first[i] > 0.0:
+                        again = True
+            if n_pushed:
+                if not again:
                     return 0, z, r_eq0, r, r, r, 0.0, sat, viol, S, V
+                for i in S:
+                    if r[i] < min(r0[i], 0.0) - feas_tol[i]:
+                        first[i] = FIRST_PRIORITY
+                has_first = True
+                z_cur, r_cur = z_last, r_last
+                continue
         r_eq = Ec @ z + r_eq0 if me else r_eq0.copy()
         rV = np.minimum(r[V], 0.0)
         grad = np.zeros(nr)
@@ -307,7 +343,7 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
         if V.size:
             grad += np.ascontiguousarray(AV.T) @ rV
         mult = np.zeros(S.size)
-        on = np.abs(r[S]) <= feas_tol[S]
+        on = _on_bound(r[S], r0[S], feas_tol[S])
         if have_rows and grank:
             mu = guessed_multipliers(qr, tau, grank, gd, grad)
             for i in range(grank):
@@ -494,8 +530,19 @@ def crossover_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, rank_tol, rounds)
                 lam_S[grows[i]] = mu[i]
             scale = 1.0 + np.abs(lam_S).max()
             if np.any(lam_S < -1e-9 * scale):
-                sat[S[int(np.argmin(lam_S))]] = False
-                continue
+                # dependent working rows: non-negative multipliers by NNLS, if they exist
+                # (solver.polish.crossover_level)
+                on = _on_bound(r[S], r0[S], feas_tol[S])
+                release = grank == S.size or not on.any()
+                if not release:
+                    Con = gather_rows(A, S[on])
+                    sol, res, ninfo = nnls(Con, grad, 20 * Con.shape[0])
+                    if ninfo == 3:
+                        return -1, z, r_eq0, r, r, r, 0.0      # scipy raises
+                    release = res > 1e-8 * (1.0 + np.sqrt(grad @ grad))
+                if release:
+                    sat[S[int(np.argmin(lam_S))]] = False
+                    continue
         viol = elastic & (r < -feas_tol)
         return polish_level(E, r_eq0, A, r0, n_elastic, row_scale, z, empty, empty, True,
                             sat.copy(), viol, True, rank_tol, 3)

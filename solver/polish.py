@@ -75,6 +75,23 @@ def _nonnegative_multipliers(C: np.ndarray, grad: np.ndarray, lam: np.ndarray,
     return True
 
 
+def _on_bound(r: np.ndarray, r0: np.ndarray, feas_tol: np.ndarray) -> np.ndarray:
+    """Which saturated rows (values ``r``, at the start ``r0``) are on their bound, so that
+    they may carry a multiplier: within ``feas_tol`` of 0, or, for a row that started
+    beyond its bound (``r0 < 0``: a higher level's violation below the activation
+    threshold), of its value at the start, the bound it must keep.
+
+    (Three hard rows in two variables, one of them 2.2e-9 beyond its bound at the start
+    and the three contradicting each other by as much: the point where the row kept its
+    start value is the level's optimum, but with the row counted off its bound the
+    non-negative multipliers were not found, the refinement released rows and cycled,
+    and which of the three the QR pivoted on, a choice of rounding noise in
+    multipliers of 1e70, decided whether the level ended at the cap:
+    ``tests/data/regressions/capped/schur_dependent_saturated`` with ls.)
+    """
+    return (np.abs(r) <= feas_tol) | ((r0 < 0.0) & (np.abs(r - r0) <= feas_tol))
+
+
 class _GuessedRows:
     """One column-pivoted QR of the rows a guess enforces, transposed:
     ``(D C)^T P = Q R``, with ``D`` the row scaling that sets the pivoting priority.
@@ -96,7 +113,8 @@ class _GuessedRows:
                 C, norms = C[:1], np.full(1, np.inf)
         d = 1.0 / norms
         if priority is not None and d.size > 1:
-            order = np.argsort(np.argsort(priority if ok is None else priority[ok]))
+            p = priority if ok is None else priority[ok]
+            order = np.argsort(np.argsort(p, kind="stable"), kind="stable")  # as the twin
             d *= 1.0 + order / d.size      # weights in [1, 2) after normalising; 0 = lowest
         self.qr, jpvt, self.tau, _, info = lapack.dgeqp3((C * d[:, None]).T)
         if info != 0:  # pragma: no cover - LAPACK argument error
@@ -248,6 +266,11 @@ def guessed_active_set(gamma: np.ndarray, w: np.ndarray, lam: np.ndarray):
     return ~elastic & (w < 1e-2 * lam), elastic & (lam > w)
 
 
+#: pivoting priority added to saturated rows a step pushed past their bound (the
+#: confidences ``log10(lam / w)`` lie within +-600)
+FIRST_PRIORITY = 1e4
+
+
 def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
                  fixed=None, rounds: int = 3, guess=None,
                  ratio_test: bool | None = None, near_start: bool = True) -> PolishedPoint | None:
@@ -286,6 +309,7 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
                   else np.log10(np.maximum(lam, 1e-300) / np.maximum(w, 1e-300)))
     z_cur, r_cur = z0, A @ z0 + r0  # the last point that keeps every hard row
     a_norm = np.sqrt(np.einsum("ij,ij->i", A, A))
+    first = None  # saturated rows a step pushed past their bound: pivoted first from then on
     for _ in range(rounds):
         S = sat.nonzero()[0]
         V = viol.nonzero()[0]
@@ -297,6 +321,8 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
             # is enforced, the most clearly saturated first; the others are checked below
             C, c, norms = A[S], -r_cur[S], a_norm[S]
             prio = None if confidence is None else confidence[S]  # none from a warm guess
+            if first is not None:
+                prio = first[S] if prio is None else prio + first[S]
             if nf:  # explicit active rows first, and unmoved
                 C = np.vstack((fixed, C))
                 c = np.concatenate((fixed @ (z0 - z_cur), c))
@@ -334,6 +360,7 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
             else:
                 sat |= hard
             continue
+        z_last, r_last = z_cur, r_cur
         z_cur, r_cur = z, r
         released = viol & (r > feas_tol)
         if released.any():  # "violated" rows the candidate satisfies leave the guess
@@ -341,19 +368,34 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
             continue
         if nf and (np.abs(fixed @ (z - z0)) > 1e-9 * (1.0 + np.abs(fixed @ z0))).any():
             return None  # saturated rows inconsistent with the explicit active rows
-        if S.size and (r[S] < np.minimum(r0[S], 0.0) - feas_tol[S]).any():
+        pushed = r[S] < np.minimum(r0[S], 0.0) - feas_tol[S] if S.size else np.zeros(0, bool)
+        if pushed.any():
             # dependent saturated rows the others push past their bound; a row that
             # started beyond it (a higher level's violation below the activation
             # threshold) must only not end worse: the explicit active rows of the Schur
-            # form may fix its value, as the nullspace fixes (and drops) it in NIPM
-            return None
+            # form may fix its value, as the nullspace fixes (and drops) it in NIPM.
+            # The pushed rows are enforced first in the next round (the QR pivots on
+            # them), from the point before this step; if they were already, none passed.
+            # (Three dependent rows saturated together with multipliers of 1e70, their
+            # priorities rounding noise: which two the QR enforced decided whether the
+            # level ended at the cap; tests/data/regressions/capped/
+            # schur_dependent_saturated with ls.)
+            if first is None:
+                first = np.zeros(A.shape[0])
+            if (first[S[pushed]] > 0.0).all():
+                return None
+            first[S[pushed]] = FIRST_PRIORITY
+            z_cur, r_cur = z_last, r_last
+            continue
         r_eq = E @ z + r_eq0
         # the gradient of the one-sided penalties: a "violated" row the candidate left
         # on the right side of its bound (within the tolerance) contributes nothing
         grad = E.T @ r_eq + A[V].T @ np.minimum(r[V], 0.0)
         # multipliers of the enforced rows (a basic solution: dependent rows get zero)
         mult = np.zeros(nf + S.size)
-        on = np.abs(r[S]) <= feas_tol[S]  # complementarity: only these may carry one
+        # complementarity: only rows on their bound may carry one (a row that started
+        # beyond it also where it stayed at its start, the bound it must keep)
+        on = _on_bound(r[S], r0[S], feas_tol[S])
         if rows is not None and rows.rank:
             mult[rows.rows] = rows.multipliers(grad)
             on[rows.rows[rows.rows >= nf] - nf] = True  # enforced: on the bound to rounding
@@ -532,8 +574,18 @@ def crossover_level(E, r_eq0, A, r0, gamma, row_scale, z0, options, fixed=None,
             lam_S = mult[nf:]
             scale = 1.0 + float(np.max(np.abs(lam_S), initial=0.0))
             if (lam_S < -1e-9 * scale).any():
-                sat[S[int(np.argmin(lam_S))]] = False
-                continue
+                # dependent working rows: the basic multipliers may be negative where
+                # non-negative ones exist (as in polish_level). Releasing a row then
+                # cycled: from the last iterate of tests/data/regressions/capped/
+                # schur_dependent_saturated (ls), three hard rows in two variables
+                # saturated together, the released row broke at once and blocked again
+                # at t = 0 until the 60 rounds ran out
+                on = _on_bound(r[S], r0[S], feas_tol[S])
+                sub = np.zeros(int(np.count_nonzero(on)))
+                if (rows.rank == nf + S.size or not sub.size
+                        or not _nonnegative_multipliers(A[S[on]], grad, sub, fixed)):
+                    sat[S[int(np.argmin(lam_S))]] = False
+                    continue
         viol = elastic & (r < -feas_tol)
         return polish_level(E, r_eq0, A, r0, gamma, row_scale, z, None, None, options, fixed,
                             rounds=3, guess=(sat.copy(), viol), ratio_test=True)

@@ -104,7 +104,6 @@ def test_case_set_cold_and_warm_started_both_ways():
     # refinement needs NNLS (dependent saturated rows, not ported)
     assert fell_back <= 0.1 * solves, core.FALLBACKS
     assert core.FALLBACKS["nnls"] - before["nnls"] == fell_back, core.FALLBACKS
-    assert core.FALLBACKS["capped"] == before["capped"], core.FALLBACKS  # none at the cap
 
 
 def compare(compiled, reference, what, levels, n, method, stats) -> bool:
@@ -153,10 +152,8 @@ def test_random_cold_and_warm_starts_both_ways():
                     assert_records_lead_to_the_same(levels, n, method, compiled, reference,
                                                     method)
         # every solve ran compiled, except where NNLS reached its cap (scipy raises there)
-        # or a level stopped at the iteration cap (the numpy solver's crossover takes it,
-        # see solver.core._solve_compiled)
         assert all(core.FALLBACKS[k] == before[k] for k in core.FALLBACKS
-                   if k not in ("nnls", "capped")), core.FALLBACKS
+                   if k != "nnls"), core.FALLBACKS
 
     prop()
     print(dict(stats))
@@ -183,10 +180,8 @@ def test_options_reach_the_compiled_path():
             assert_same(a, b, f"{opts} {method}", c.levels, c.n, method,
                         tol=1e-9 if opts.polish else 1e-6)
             assert a.message == b.message
-    # only a capped solve with refinement on goes to the numpy solver (max_iter=3)
-    assert sum(core.FALLBACKS[k] - before[k] for k in core.FALLBACKS if k != "capped") == 0, \
-        core.FALLBACKS
-    assert core.FALLBACKS["capped"] - before["capped"] <= 3, core.FALLBACKS
+    # all of them compiled, the capped ones too (max_iter=3)
+    assert all(core.FALLBACKS[k] == before[k] for k in core.FALLBACKS), core.FALLBACKS
 
 
 def test_the_twins_run_as_plain_python():

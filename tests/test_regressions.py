@@ -59,6 +59,13 @@ ends certified within the cap for every method:
   optimum.
 * ``schur_dependent_saturated``: snf, dependent saturated rows with explicit active
   rows: their basic multipliers were negative, a released row broke, came back, cycled.
+  With ls, level 3's hard rows contradict each other by 2e-9 (one started that far
+  beyond its bound): the IPM's multipliers ran to 1e70, and which two of the three
+  dependent rows the refinement's QR pivoted on, rounding noise there, decided whether
+  the level ended at the cap (the compiled core capped, the numpy solver did not, and
+  did on 1-ulp perturbations of the data half the time). Rows pushed past their bound
+  are now pivoted first and the step made again, and a row that kept its start value
+  beyond its bound counts as on it for the multipliers.
 * ``schur_regularised_equalities``: snf, one level of two equalities of norms 4e-3 and
   6e2: the Schur form's regularisation (1e-10) makes its Newton steps converge by a
   factor 0.6 per iteration, KKT 3.5e-10 after 20 (the refinement now finishes a level of
