@@ -10,6 +10,7 @@ from .jit import njit
 from .jit_nullspace import nullspace_basis, row_norms
 
 NOISE = 1e-11
+SPARSE_FRACTION = 0.25
 DEPENDENCY_TOL = 1e-7
 
 
@@ -21,8 +22,9 @@ def choose_method(n_r, m_inactive, m_eq, m_in):
 
 @njit
 def times_basis(M, N, out):
-    """``out = M N`` (see :func:`solver.subspace.times_basis`): rows with one entry give
-    a scaled row of ``N``, a square ``N`` is the identity, the rest is one product."""
+    """``out = M N`` (see :func:`solver.subspace.times_basis`, the same order of
+    operations): rows with at most ``SPARSE_FRACTION n`` entries add scaled rows of ``N``,
+    a square ``N`` is the identity, the rest is one matrix product."""
     m, n = M.shape
     r = N.shape[1]
     if m == 0:
@@ -30,34 +32,37 @@ def times_basis(M, N, out):
     if n == r:
         out[:, :] = M
         return
-    first = np.empty(m, np.int64)     # the column of a row's one entry, -1: none, -2: more
-    n_single = 0
+    count = np.zeros(m, np.int64)
+    n_sparse = 0
     for i in range(m):
-        first[i] = -1
         for j in range(n):
             if M[i, j] != 0.0:
-                if first[i] >= 0:
-                    first[i] = -2
-                    break
-                first[i] = j
-        if first[i] >= 0:
-            n_single += 1
-    if n_single == 0:
+                count[i] += 1
+        if count[i] <= SPARSE_FRACTION * n:
+            n_sparse += 1
+    if n_sparse == 0:
         out[:, :] = np.ascontiguousarray(M) @ N
         return
     dense = np.empty(m, np.int64)
     nd = 0
     for i in range(m):
-        col = first[i]
-        if col >= 0:
-            a = M[i, col]
-            for c in range(r):
-                out[i, c] = a * N[col, c]
-        elif col == -1:
-            out[i, :] = 0.0
-        else:
+        if count[i] > SPARSE_FRACTION * n:
             dense[nd] = i
             nd += 1
+            continue
+        started = False
+        for j in range(n):
+            a = M[i, j]
+            if a != 0.0:
+                if started:
+                    for c in range(r):
+                        out[i, c] += a * N[j, c]
+                else:
+                    for c in range(r):
+                        out[i, c] = a * N[j, c]
+                    started = True
+        if not started:
+            out[i, :] = 0.0
     if nd:
         D = np.empty((nd, n))
         for t in range(nd):

@@ -25,6 +25,10 @@ __all__ = ["NullspaceSubspace", "SchurSubspace", "choose_method", "times_basis"]
 #: relative size below which a projected row counts as rounding noise
 NOISE = 1e-11
 
+#: rows with at most this fraction of nonzero entries are projected entry by entry
+#: (:func:`times_basis`)
+SPARSE_FRACTION = 0.25
+
 #: relative residual below which a converged level's stationarity counts as a linear
 #: dependency among the rows it activates (see :func:`implied_row`)
 DEPENDENCY_TOL = 1e-7
@@ -65,15 +69,18 @@ def implied_row(P: np.ndarray, c: np.ndarray, own: int) -> int:
 
 
 def times_basis(M: np.ndarray, N: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """The product ``M N`` of rows and a nullspace basis, cheap where the rows are bounds.
+    """The product ``M N`` of rows and a nullspace basis, cheap where the rows are sparse.
 
-    Most inequality rows of a robot's HLSP are bounds (a trust region, joint limits)
-    or rows with a single entry: such a row ``a e_j`` gives ``a N_j`` (row ``j`` of
-    ``N`` scaled), exactly what the matrix product gives (the other terms are exact
-    zeros), without its ``n`` multiplications per entry. A square ``N`` is the
-    identity (no row is active yet: :meth:`NullspaceSubspace.add_active` only ever
-    shrinks it), and the product is ``M`` itself. The other rows go through one matrix
-    product. :func:`solver.jit_subspace.times_basis` is the compiled twin.
+    Most inequality rows of a robot's HLSP are bounds (a trust region, joint limits) or
+    rows with a few entries (friction pyramids, contact forces): a row with entries
+    ``a_1 .. a_k`` in columns ``j_1 < .. < j_k`` gives ``a_1 N_j1 + .. + a_k N_jk``
+    (rows of ``N``, added in column order), ``k`` instead of ``n`` products per entry; a
+    row with one entry gives exactly what the matrix product gives. Rows with at most
+    :data:`SPARSE_FRACTION` of ``n`` entries go that way, the others through one matrix
+    product. A square ``N`` is the identity (no row is active yet:
+    :meth:`NullspaceSubspace.add_active` only ever shrinks it), and the product is ``M``
+    itself. :func:`solver.jit_subspace.times_basis` is the compiled twin, with the same
+    order of operations.
     """
     m, n = M.shape
     if out is None:
@@ -83,14 +90,22 @@ def times_basis(M: np.ndarray, N: np.ndarray, out: np.ndarray | None = None) -> 
         return out
     nz = M != 0.0
     count = nz.sum(axis=1)
-    single = count == 1
-    if not single.any():
+    sparse = count <= SPARSE_FRACTION * n
+    if not sparse.any():
         return np.matmul(M, N, out=out)
-    rows = single.nonzero()[0]
-    cols = nz[rows].argmax(axis=1)
-    out[rows] = M[rows, cols, None] * N[cols]
-    out[count == 0] = 0.0
-    rest = (count > 1).nonzero()[0]
+    rows = sparse.nonzero()[0]
+    k = int(count[rows].max())
+    if k == 0:
+        out[rows] = 0.0
+    else:
+        # the columns of each row's entries in increasing order, padded with zero entries
+        cols = np.argsort(~nz[rows], axis=1, kind="stable")[:, :k]
+        vals = M[rows[:, None], cols]
+        acc = vals[:, :1] * N[cols[:, 0]]
+        for t in range(1, k):
+            acc += vals[:, t:t + 1] * N[cols[:, t]]
+        out[rows] = acc
+    rest = (~sparse).nonzero()[0]
     if rest.size:
         out[rest] = M[rest] @ N
     return out

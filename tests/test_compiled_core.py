@@ -221,3 +221,28 @@ def test_switched_off_is_the_numpy_solver():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120, env=env, cwd=str(ROOT))
     assert proc.returncode == 0 and "off ok" in proc.stdout, proc.stderr[-3000:]
+
+
+def test_times_basis_is_the_product_and_the_twins_agree_bitwise():
+    """solver.subspace.times_basis (rows with few entries added row by row, a square N
+    taken for the identity) against the matrix product, and its compiled twin against it
+    bit for bit (the same order of operations)."""
+    from solver import jit_subspace
+    from solver.subspace import times_basis
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        m, n = int(rng.integers(0, 40)), int(rng.integers(2, 60))
+        r = int(rng.integers(0, n))
+        M = rng.standard_normal((m, n)) * (rng.random((m, n)) < rng.random() * 0.6)
+        M[rng.random(m) < 0.2] = 0.0
+        N = rng.standard_normal((n, r))
+        P = times_basis(M, N)
+        exact = M @ N
+        np.testing.assert_allclose(P, exact, rtol=0, atol=1e-13 * (1 + np.abs(M).sum()))
+        single = (M != 0).sum(axis=1) <= 1
+        assert (P[single] == exact[single]).all()     # one entry: exactly the product
+        out = np.full((m, r), np.nan)
+        jit_subspace.times_basis(M, N, out)
+        assert (out == P).all()
+    M = rng.standard_normal((5, 4))
+    assert (times_basis(M, np.eye(4)) == M).all()

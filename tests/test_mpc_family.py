@@ -88,7 +88,7 @@ def test_direction_no_row_sees_projects_to_exact_zero():
     by no ZMP row (they stop at ``x_15``). ``G N`` holds rounding noise there (~1e-17),
     which the Jacobi equilibration of NIPM-nf turned into a unit column and a ``1e16``
     step; the projection must return an exact zero column instead."""
-    from solver.subspace import NullspaceSubspace
+    from solver.subspace import NullspaceSubspace, times_basis
     levels = instance(0)
     E, G = levels[0].A_eq, levels[1].A_in
     space = NullspaceSubspace(N_VARS, Options(), "nf", keep_stages=False)
@@ -99,7 +99,10 @@ def test_direction_no_row_sees_projects_to_exact_zero():
     assert unseen.size == 1 and np.abs(raw[:, unseen]).max() > 0  # noise, not zero
     P = space.project(G, np.linalg.norm(G, axis=1))
     assert not P[:, unseen].any()
-    # every other entry is left as it was
+    # every other entry is left as the product gave it (times_basis: the ZMP rows have
+    # few entries and are summed entry by entry, which rounds unlike the matrix product)
+    product = times_basis(G, space.N)
+    np.testing.assert_allclose(product, raw, rtol=0, atol=1e-15 * np.abs(raw).max())
     keep = np.setdiff1d(np.arange(16), unseen)
-    assert np.array_equal(P[:, keep][1:], raw[:, keep][1:])  # row 0 (x_0 only) is zeroed
+    assert np.array_equal(P[:, keep][1:], product[:, keep][1:])  # row 0 (x_0 only) is zeroed
     assert not P[0].any()
