@@ -192,6 +192,7 @@ def _install_locator() -> bool:
 
         def __init__(self, py_func, py_file):
             self._lineno = py_func.__code__.co_firstlineno
+            self._py_file = py_file   # numba's CacheImpl.check_cachable warns with it
             self._path = str(cache_dir())
 
         def ensure_cache_path(self):
@@ -335,12 +336,33 @@ def njit(func: _F | None = None, **options: Any) -> Any:
             return f
         opts = {"cache": True, **options}
         dispatcher = _numba.njit(**opts)(f)
+        _unliteral_calls(dispatcher)
         _registry.append((dispatcher, f))
         return dispatcher
 
     if func is not None and callable(func):
         return decorate(func)
     return decorate
+
+
+def _unliteral_calls(dispatcher: Any) -> None:
+    """Compile calls from other compiled functions for the arguments' plain types.
+
+    numba types a constant argument of a call between compiled functions as a literal
+    (``Literal[int](0)``, ``Literal[bool](True)``) and compiles the callee once more for
+    it, with all it calls: ``f(x, 0)`` and ``f(x, m)`` are two compiles of ``f``. The
+    callee is compiled for ``int64`` / ``bool`` instead (the call converts the constant).
+    """
+    from numba.core import types as _types
+    get = getattr(dispatcher, "get_call_template", None)
+    if get is None:  # pragma: no cover - another numba: its own (slower) compile
+        return
+
+    def get_call_template(args, kws):
+        return get(tuple(_types.unliteral(a) for a in args),
+                   {k: _types.unliteral(v) for k, v in kws.items()})
+
+    dispatcher.get_call_template = get_call_template
 
 
 def compiled_functions() -> list[Any]:

@@ -32,37 +32,44 @@ def times_basis(M, N, out):
     if n == r:
         out[:, :] = M
         return
-    count = np.zeros(m, np.int64)
+    limit = int(SPARSE_FRACTION * n)
+    cols = np.empty((m, max(limit, 1)), np.int64)   # a sparse row's entries' columns
+    count = np.empty(m, np.int64)                   # their number, -1: a dense row
     n_sparse = 0
     for i in range(m):
+        k = 0
         for j in range(n):
             if M[i, j] != 0.0:
-                count[i] += 1
-        if count[i] <= SPARSE_FRACTION * n:
+                if k == limit:
+                    k = -1
+                    break
+                cols[i, k] = j
+                k += 1
+        count[i] = k
+        if k >= 0:
             n_sparse += 1
     if n_sparse == 0:
         out[:, :] = np.ascontiguousarray(M) @ N
         return
-    dense = np.empty(m, np.int64)
+    dense = np.empty(m - n_sparse, np.int64)
     nd = 0
     for i in range(m):
-        if count[i] > SPARSE_FRACTION * n:
+        k = count[i]
+        if k < 0:
             dense[nd] = i
             nd += 1
-            continue
-        started = False
-        for j in range(n):
-            a = M[i, j]
-            if a != 0.0:
-                if started:
-                    for c in range(r):
-                        out[i, c] += a * N[j, c]
-                else:
-                    for c in range(r):
-                        out[i, c] = a * N[j, c]
-                    started = True
-        if not started:
+        elif k == 0:
             out[i, :] = 0.0
+        else:
+            j = cols[i, 0]
+            a = M[i, j]
+            for c in range(r):
+                out[i, c] = a * N[j, c]
+            for t in range(1, k):
+                j = cols[i, t]
+                a = M[i, j]
+                for c in range(r):
+                    out[i, c] += a * N[j, c]
     if nd:
         D = np.empty((nd, n))
         for t in range(nd):
@@ -86,11 +93,12 @@ def project(M, norms, N, n_scale, n_cols, out):
         for i in range(out.shape[0]):
             if pn[i] <= NOISE * n_scale * norms[i]:
                 out[i, :] = 0.0
+        col = np.zeros(out.shape[1])    # squared column norms, rows in order
+        for i in range(out.shape[0]):
+            for j in range(out.shape[1]):
+                col[j] += out[i, j] * out[i, j]
         for j in range(out.shape[1]):
-            s = 0.0
-            for i in range(out.shape[0]):
-                s += out[i, j] * out[i, j]
-            if np.sqrt(s) <= NOISE * nmax * n_cols[j]:
+            if np.sqrt(col[j]) <= NOISE * nmax * n_cols[j]:
                 out[:, j] = 0.0
 
 
