@@ -58,6 +58,21 @@ CROSSOVER_ROUNDS = 60
 #: hard rows' starting multipliers, relative to the level's starting gradient
 HARD_MULTIPLIER_START = 1e-2
 
+
+def hard_multiplier_start(E: np.ndarray, r_eq0: np.ndarray, A: np.ndarray, r0: np.ndarray,
+                          ne: int) -> float:
+    """The hard rows' starting multiplier of the scaled start (``scaled_start``).
+
+    :data:`HARD_MULTIPLIER_START` times the largest entry of the level's gradient at
+    ``z = 0`` (the equality rows and the violated elastic rows); each hard row starts at
+    the larger of this and its unit start.
+    """
+    g0 = A[:ne].T @ np.minimum(r0[:ne], 0.0)
+    if E.shape[0]:
+        g0 = g0 + E.T @ r_eq0
+    return HARD_MULTIPLIER_START * float(np.max(np.abs(g0), initial=0.0))
+
+
 def _keep_hard_rows(z: np.ndarray, A: np.ndarray, r0: np.ndarray, ne: int) -> np.ndarray:
     """``z`` shortened towards 0 so that no hard row ends below ``min(r0, 0)``."""
     if ne >= A.shape[0]:
@@ -157,10 +172,7 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         # Maros-Meszaros problems takes 26-39 iterations from unit multipliers, 11-27
         # from this). A level that can be met has small multipliers at its optimum, and
         # this start costs it iterations: it is the retry of a capped level, not the rule
-        g0 = A[:ne].T @ np.minimum(r[:ne], 0.0)
-        if me:
-            g0 += E.T @ r_eq0
-        lam[ne:] = np.maximum(delta[ne:], HARD_MULTIPLIER_START * float(np.max(np.abs(g0), initial=0.0)))
+        lam[ne:] = np.maximum(delta[ne:], hard_multiplier_start(E, r_eq0, A, r0, ne))
     lam[:ne] = 0.1 * delta[:ne] + np.maximum(-r[:ne], 0.0)
     dwl = np.empty(2 * mi)
     dw, dlam = dwl[:mi], dwl[mi:]

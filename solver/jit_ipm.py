@@ -112,6 +112,16 @@ def _kkt_test(E, A, At, Et, r_eq, r, w, lam, gamma, compn, tol, tol_c):
 
 
 @njit
+def hard_multiplier_start(E, r_eq0, A, r0, ne):
+    """:func:`solver.ipm.hard_multiplier_start`."""
+    nr = A.shape[1]
+    g0 = np.ascontiguousarray(A[:ne].T) @ np.minimum(r0[:ne], 0.0) if ne else np.zeros(nr)
+    if E.shape[0]:
+        g0 += np.ascontiguousarray(E.T) @ r_eq0
+    return HARD_MULTIPLIER_START * _amax(g0)
+
+
+@njit
 def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
                 viol_guess, scaled_start):
     """:func:`solver.ipm.solve_level` (no explicit active rows: nf or ls)."""
@@ -153,10 +163,7 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
         w[i] = max(r[i], 0.0) + 0.1 * delta[i]
     lam[:] = delta
     if scaled_start and ne < mi:
-        g0 = np.ascontiguousarray(A[:ne].T) @ np.minimum(r[:ne], 0.0) if ne else np.zeros(nr)
-        if me:
-            g0 += np.ascontiguousarray(E.T) @ r_eq0
-        start = HARD_MULTIPLIER_START * _amax(g0)
+        start = hard_multiplier_start(E, r_eq0, A, r0, ne)
         for i in range(ne, mi):
             lam[i] = max(delta[i], start)
     for i in range(ne):
@@ -309,11 +316,21 @@ def retry_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
                       viol_guess, False)
     if res[0] != 0 or res[8] or opt[OPT_POLISH] == 0.0:
         return res
+    # the guess failed the first time: not tried again; no retry that repeats the first
+    # run exactly (a scaled start that raises no hard row's multiplier)
     if res[7] < STALL_KKT and form == NF:
-        again = solve_level(E, r_eq0, A, r0, ne, row_scale, LS, opt, has_guess, sat_guess,
+        again = solve_level(E, r_eq0, A, r0, ne, row_scale, LS, opt, False, sat_guess,
                             viol_guess, False)
     else:
-        again = solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
+        mi = A.shape[0]
+        if ne >= mi:
+            return res
+        unit = np.inf
+        for i in range(ne, mi):
+            unit = min(unit, max(row_scale[i], 1e-8))
+        if not hard_multiplier_start(E, r_eq0, A, r0, ne) > unit:
+            return res
+        again = solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, False, sat_guess,
                             viol_guess, True)
     if again[0] != 0:
         return again

@@ -514,6 +514,9 @@ def crossover_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, rank_tol, rounds)
         if has_block and t >= t_max:
             sat[block] = True
             continue
+        if t == 0.0:
+            # no move and no row joins: the next round would repeat this one exactly
+            return 0, z, r_eq0, r, r, r, 0.0
         if t < 1.0:
             continue
         V_new = np.nonzero(elastic & (r < -feas_tol))[0]

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from .active_set import InactiveSet
-from .ipm import solve_level
+from .ipm import hard_multiplier_start, solve_level
 from .level import Level, validate_levels
 from .subspace import NullspaceSubspace, SchurSubspace
 from .options import METHODS, Options
@@ -161,7 +161,7 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
                           linear, options, fixed=space.fixed_rows(), guess=guess)
         if not res.converged and options.polish:
             res = _retry_level(res, E_level, e_level, A, r0, mi, row_scale, linear, space,
-                               options, guess)
+                               options)
         x = x + space.lift(res.z)
         info.update(iterations=res.iterations, kkt=res.kkt_norm, method=res.form or linear.name,
                     status="converged" if res.converged else "max_iter")
@@ -223,7 +223,7 @@ def _solve_levels(std: list[StandardLevel], n: int, method: str, options: Option
     return x, infos, (mults if want_mult else None)
 
 
-def _retry_level(res, E, e, A, r0, mi, row_scale, linear, space, options, guess):
+def _retry_level(res, E, e, A, r0, mi, row_scale, linear, space, options):
     """A level stopped at the cap, solved once more (so up to 2 ``max_iter`` iterations).
 
     * Stalled near its optimum (KKT residual below :data:`STALL_KKT`) with NIPM-nf: the
@@ -234,14 +234,21 @@ def _retry_level(res, E, e, A, r0, mi, row_scale, linear, space, options, guess)
       of the level's gradient (badly scaled QPs, see :func:`solver.ipm.solve_level`).
 
     The retry's result is kept when it converged or ended with a smaller KKT residual.
+    There is no retry when the scaled start raises no hard row's multiplier above its
+    unit start (a level of modest gradient): it would repeat the first run exactly (the
+    velocity level of the push in ``examples/push_recovery.py``: half of its slowest
+    tick). The warm start's guess is not tried again either: it failed the first time,
+    on the same rows.
     """
     fallback = space.fallback_solver(linear) if res.kkt_norm < STALL_KKT else None
     if fallback is not None:
         again = solve_level(E, e, A, r0, mi, row_scale, fallback, options,
-                            fixed=space.fixed_rows(), guess=guess)
+                            fixed=space.fixed_rows())
     else:
+        if not hard_multiplier_start(E, e, A, r0, mi) > np.min(np.maximum(row_scale[mi:], 1e-8), initial=np.inf):
+            return res
         again = solve_level(E, e, A, r0, mi, row_scale, linear, options,
-                            fixed=space.fixed_rows(), guess=guess, scaled_start=True)
+                            fixed=space.fixed_rows(), scaled_start=True)
     again.iterations += res.iterations
     return again if again.converged or again.kkt_norm < res.kkt_norm else res
 

@@ -568,6 +568,12 @@ def crossover_level(E, r_eq0, A, r0, gamma, row_scale, z0, options, fixed=None,
         if block is not None and t >= t_max:
             sat[block] = True
             continue
+        if t == 0.0:
+            # no move and no row joins: the next round would repeat this one exactly,
+            # to the end of the rounds (the line search finds no descent along a step
+            # that puts dependent working rows exactly on their bound: the velocity
+            # level of examples/push_recovery.py at its cap, 15-55 such rounds)
+            return None
         if t < 1.0:
             continue
         if not np.array_equal((elastic & (r < -feas_tol)).nonzero()[0], V):

@@ -1,0 +1,106 @@
+"""Work the solver must not repeat on a level that stops at the iteration cap.
+
+``data/push_velocity_level.npz``: the velocity-regularisation level of
+``examples/push_recovery.py`` (Talos, hierarchy B, tick 403, three ticks into the push) as
+it reached the IPM: level 1 holds its 258 projected higher-level rows (``A z >= -r0``),
+level 2 its 38 projected equalities in 46 variables. With the default options this level
+stops at the cap of 20 Newton iterations, and neither the refinement nor the crossover
+certifies its point (it keeps the capped iterate, as on that tick of the push). Two
+pieces of wasted work made that tick the slowest of the run:
+
+* the retry of a capped level with scaled hard-row multipliers (``solver.nipm
+  ._retry_level``) when the scaling raised no multiplier above its unit start: the same
+  20 iterations, refinement and crossover once more, to the bit;
+* the crossover (``solver.polish.crossover_level``) repeating a round that moved nowhere
+  (its line search found no descent, no row joined) until its 60 rounds ran out.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import solver.ipm as ipm
+import solver.nipm as nipm
+import solver.polish as polish
+from make_references import load_npz_levels
+from solver import Options, core, solve
+
+DATA = Path(__file__).parent / "data" / "push_velocity_level.npz"
+
+
+def levels(scale: float = 1.0):
+    data = np.load(DATA)
+    lv = load_npz_levels(data)
+    lv[1].A_eq, lv[1].b_eq = scale * lv[1].A_eq, scale * lv[1].b_eq
+    return lv, int(data["n"])
+
+
+def count_level_solves(monkeypatch) -> list:
+    calls = []
+    original = nipm.solve_level
+
+    def counted(*args, **kwargs):
+        res = original(*args, **kwargs)
+        calls.append((kwargs.get("scaled_start", False), res.converged))
+        return res
+    monkeypatch.setattr(nipm, "solve_level", counted)
+    return calls
+
+
+@pytest.mark.parametrize("method", ["auto", "nf", "ls"])
+def test_no_retry_that_repeats_the_first_run(monkeypatch, method):
+    lv, n = levels()
+    calls = count_level_solves(monkeypatch)
+    res = nipm.solve(lv, method, n=n, options=Options())
+    assert res.levels[1].status == "max_iter"   # the level this file is about
+    assert ipm.hard_multiplier_start(lv[1].A_eq, -lv[1].b_eq, np.zeros((0, n)), np.zeros(0), 0) < 1.0
+    assert calls == [(False, False)], calls     # one run of level 2, no repeat
+
+
+def test_the_scaled_retry_still_runs_where_it_changes_the_start(monkeypatch):
+    lv, n = levels(scale=100.0)   # gradient 1e4 times larger: hard multipliers start at ~2e2
+    calls = count_level_solves(monkeypatch)
+    res = nipm.solve(lv, "nf", n=n, options=Options())
+    assert res.levels[1].status == "max_iter"
+    assert calls == [(False, False), (True, False)], calls
+
+
+def test_crossover_stops_at_a_round_that_would_repeat(monkeypatch):
+    lv, n = levels()
+    factorisations = [0]
+    original_rows = polish._GuessedRows.__init__
+
+    def counted_rows(self, *args, **kwargs):
+        factorisations[0] += 1
+        original_rows(self, *args, **kwargs)
+    monkeypatch.setattr(polish._GuessedRows, "__init__", counted_rows)
+    runs = []
+    original = ipm.crossover_level
+
+    def crossover(*args, **kwargs):
+        before = factorisations[0]
+        out = original(*args, **kwargs)
+        runs.append((out is None, factorisations[0] - before, kwargs.get("rounds")))
+        return out
+    monkeypatch.setattr(ipm, "crossover_level", crossover)
+    res = nipm.solve(lv, "nf", n=n, options=Options())
+    assert res.levels[1].status == "max_iter"
+    assert runs, "the crossover did not run"
+    for failed, count, rounds in runs:
+        assert rounds == ipm.CROSSOVER_ROUNDS
+        # it stalls after a few rounds: it gave up there instead of repeating the round
+        assert failed and count < rounds // 4, runs
+
+
+@pytest.mark.skipif(not core.compiled_path_enabled(),
+                    reason="numba is not installed (or HLSP_COMPILED=0)")
+@pytest.mark.parametrize("scale", [1.0, 100.0])
+def test_compiled_core_agrees(scale):
+    """The compiled twins skip the same work and end where the numpy solver ends."""
+    lv, n = levels(scale)
+    a = solve(lv, "nf", n=n)
+    b = nipm.solve(lv, "nf", n=n)
+    assert a.status == b.status and [x.status for x in a.levels] == [x.status for x in b.levels]
+    assert [x.iterations for x in a.levels] == [x.iterations for x in b.levels]
+    assert np.allclose(a.f, b.f, rtol=1e-8, atol=1e-14), (a.f, b.f)
