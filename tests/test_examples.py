@@ -35,7 +35,7 @@ SCRIPTS = {"quickstart": False, "humanoid_stretch": True, "humanoid_dynamics": T
            "push_recovery": True, "equality_sweep": False, "bench_solver": False,
            "bench_external": False, "bench_model": False, "bench_threads": False,
            "panda_converge": False, "panda_obstacle": True, "bench_tick": False,
-           "bench_jit_lapack": False, "cartpole_mpc": True}
+           "bench_jit_lapack": False, "cartpole_mpc": True, "profile_core": False}
 HELPERS = {"common", "humanoid_common", "peers"}
 
 
@@ -235,3 +235,19 @@ def test_panda_obstacle(tmp_path):
 def test_panda_obstacle_without_example_robot_data(tmp_path):
     """Without example-robot-data the obstacle example says so and exits with status 0."""
     run_without_example_robot_data("panda_obstacle", tmp_path)
+
+
+def test_profile_core_names_the_compiled_functions(tmp_path):
+    """The profiling aid keeps numba's object code and names the compiled functions for
+    ``perf`` (``/tmp/perf-<pid>.map``); without perf it runs the workload only."""
+    from solver import core
+    if not core.compiled_path_enabled():
+        pytest.skip("numba is not installed (or HLSP_COMPILED=0)")
+    out = tmp_path / "profile_core.json"
+    proc = run_script("profile_core", "--no-perf", "--seconds", "0.2", "--warm",
+                      "--json", str(out), "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    stats = json.loads(out.read_text())["workload"]
+    assert stats["solves"] > 0 and stats["cases"] == 8
+    # the solver's compiled functions (dozens), not just numba's reference counting (6)
+    assert stats["named_functions"] > 30, stats
