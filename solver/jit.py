@@ -29,13 +29,14 @@ Where the cache lives
   site-packages), ``$XDG_CACHE_HOME/hlsp/numba`` (``~/.cache/hlsp/numba``).
 
 Cache entries are keyed by a hash of every file of the package that compiled code can
-depend on (:func:`compiled_sources`: the modules that import this one, this one, and the
-package modules they import, transitively), not by the one file that defines the function
+depend on (:func:`compiled_sources`: the modules that take ``njit`` from this one, this
+one, and the package modules they import, transitively), not by the one file that defines the function
 as numba's own locators do: a compiled function contains the code of the jitted functions
 it calls and the values of the module constants it reads, so an edit in any of them must
 recompile it (numba does not track those dependencies). The compiled core is one call per
 solve (everything inlined), so such an edit recompiles all of it anyway; an edit of a
-module outside that set (``sequential.py``, say) recompiles nothing. Entries are also keyed
+module outside that set (``core.py``, the numpy solver, ``sequential.py``) recompiles
+nothing. Entries are also keyed
 by numba's version, the Python version and the CPU (numba's own keys); two checkouts of
 different sources sharing one ``NUMBA_CACHE_DIR`` overwrite each other's entries (correct,
 but each recompiles). ``NUMBA_DEBUG_CACHE=1`` makes numba print every cache lookup, save and
@@ -121,17 +122,20 @@ def cache_dir() -> Path:
 
 _stamp_lock = threading.Lock()
 _stamp_memo: dict[tuple, str] = {}
-_JIT_IMPORT = re.compile(r"^\s*from\s+(?:\.|solver\.)jit\s+import|^\s*import\s+solver\.jit",
-                         re.MULTILINE)
+#: a module that takes ``njit`` from this one (it defines compiled functions)
+_JIT_IMPORT = re.compile(r"^\s*from\s+(?:\.|solver\.)jit\s+import\s+[^\n]*\bnjit\b"
+                         r"|^\s*import\s+solver\.jit", re.MULTILINE)
 _RELATIVE_IMPORT = re.compile(r"^\s*from\s+\.(\w*)\s+import\s+\(?([\w\s,]*)", re.MULTILINE)
 
 
 def compiled_sources() -> list[Path]:
     """The package's files that compiled code can depend on, sorted.
 
-    The modules that import :mod:`solver.jit` (they define compiled functions), this
-    module, and every package module they import, transitively (``from .x import ...``,
-    ``from . import x``): compiled code freezes the constants it reads from them.
+    The modules that import ``njit`` from :mod:`solver.jit` (they define compiled
+    functions), this module, and every package module they import, transitively (``from
+    .x import ...``, ``from . import x``): compiled code freezes the constants it reads
+    from them. A module that only calls compiled code (``solver.core``, the numpy solver)
+    is not among them: editing it does not recompile the core.
     """
     files = {f.stem: f for f in PACKAGE_DIR.glob("*.py")}
     texts = {name: f.read_text(encoding="utf-8", errors="replace") for name, f in files.items()}

@@ -69,6 +69,12 @@ def test_routines_match_scipys_signatures():
 def test_compiled_sources_cover_the_compiled_modules():
     names = {p.name for p in jit.compiled_sources()}
     assert {"jit.py", "lapack.py"} <= names
+    package = jit.PACKAGE_DIR
+    defining = {p.name for p in package.glob("*.py") if "@njit" in p.read_text()}
+    assert defining <= names and "jit_nipm.py" in defining
+    # the Python glue around the compiled call and the numpy solver: not in the stamp
+    # (editing them must not recompile the core), as long as no compiled module imports them
+    assert not {"core.py", "nipm.py", "ipm.py", "polish.py"} & names
 
 
 # ---------------------------------------------------------------------- Cholesky
