@@ -142,7 +142,7 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
     if has_guess and polish and mi:
         st, pz, pre, pr, pw, pl, pk = polish_level(
             E, r_eq0, A, r0, ne, row_scale, z, empty, empty, True, sat_guess, viol_guess,
-            True, rank_tol, min(mi + 3, 20))
+            True, rank_tol, min(mi + 3, 20), False)
         if st < 0:
             return -1, z, r_eq0.copy(), r0.copy(), r0.copy(), r0.copy(), 0, 0.0, False, -1
         if st == 1:
@@ -206,7 +206,7 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
             rounds = min(mi + 3, 30) if last else (1 if first else 3)
             st, pz, pre, pr, pw, pl, pk = polish_level(
                 E, r_eq0, A, r0, ne, row_scale, z, w, lam, False, sat_guess, viol_guess,
-                False, rank_tol, rounds)
+                False, rank_tol, rounds, False)
             if st < 0:
                 return -1, z, r_eq, r, w.copy(), lam.copy(), iterations, kkt, False, form
             if st == 0 and last:
@@ -214,7 +214,7 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
                     zk, _ = _keep_hard_rows(z, A, r0, ne)
                     st, pz, pre, pr, pw, pl, pk = polish_level(
                         E, r_eq0, A, r0, ne, row_scale, zk, w, lam, False, sat_guess,
-                        viol_guess, True, rank_tol, CROSSOVER_ROUNDS)
+                        viol_guess, True, rank_tol, CROSSOVER_ROUNDS, False)
                     if st == 0:
                         st, pz, pre, pr, pw, pl, pk = crossover_level(
                             E, r_eq0, A, r0, ne, row_scale, zk, rank_tol, CROSSOVER_ROUNDS)

@@ -59,6 +59,30 @@ def lstsq_min_norm(M, b, rank_tol):
 
 
 @njit
+def widest_column(M):
+    """:func:`solver.nullspace.widest_column`."""
+    m, k = M.shape
+    widest = 0.0
+    for j in range(k):
+        s = 0.0
+        for i in range(m):
+            s += M[i, j] * M[i, j]
+        widest = max(widest, s)
+    return np.sqrt(widest)
+
+
+@njit
+def lstsq_min_norm_at_scale(M, b, rank_tol, scale):
+    """:func:`solver.nullspace.lstsq_min_norm_at_scale`."""
+    if M.shape[0] and M.shape[1]:
+        widest = widest_column(M)
+        if widest <= rank_tol * scale:
+            return np.zeros(M.shape[1])
+        rank_tol = max(rank_tol, rank_tol * scale / widest)
+    return lstsq_min_norm(M, b, rank_tol)
+
+
+@njit
 def qr_rank(qr, k, rank_tol):
     """Numerical rank of a pivoted QR: diagonal entries of R above ``rank_tol |R_00|``
     among the first ``k``."""

@@ -13,7 +13,8 @@ import numpy as np
 
 from .jit import njit
 from . import lapack
-from .jit_nullspace import lstsq_min_norm, qr_rank, row_norms, upper_solve
+from .jit_nullspace import (lstsq_min_norm, lstsq_min_norm_at_scale, qr_rank, row_norms,
+                            upper_solve, widest_column)
 
 
 @njit
@@ -53,8 +54,9 @@ def guessed_rows(C, norms, rank_tol, has_prio, priority):
 
 
 @njit
-def guessed_step(qr, tau, rank, rows, d, O, o, c, rank_tol):
-    """The minimum-norm ``dz`` with ``C_rows dz = c_rows`` minimising ``||O dz + o||``."""
+def guessed_step(qr, tau, rank, rows, d, O, o, c, rank_tol, scale):
+    """The minimum-norm ``dz`` with ``C_rows dz = c_rows`` minimising ``||O dz + o||``
+    (``scale`` > 0: the least-squares part's rank against it, as the numpy twin)."""
     r = rank
     nv = qr.shape[0]
     py = np.zeros(nv)
@@ -66,7 +68,11 @@ def guessed_step(qr, tau, rank, rows, d, O, o, c, rank_tol):
     if O.shape[0] and nv > r:
         Wt, info = lapack.ormqr(qr, tau, np.ascontiguousarray(O.T), True)   # (O Q)^T
         rhs = -(o + np.ascontiguousarray(Wt[:r].T) @ py[:r])
-        py[r:] = lstsq_min_norm(np.ascontiguousarray(Wt[r:].T), rhs, rank_tol)
+        M = np.ascontiguousarray(Wt[r:].T)
+        if scale > 0.0:
+            py[r:] = lstsq_min_norm_at_scale(M, rhs, rank_tol, scale)
+        else:
+            py[r:] = lstsq_min_norm(M, rhs, rank_tol)
     out, info = lapack.ormqr(qr, tau, py, False)
     return out
 
@@ -98,7 +104,7 @@ def polish_level_warm(E, r_eq0, A, r0, n_elastic, row_scale, sat_guess, viol_gue
     nr = A.shape[1]
     empty = np.zeros(0)
     return polish_level(E, r_eq0, A, r0, n_elastic, row_scale, np.zeros(nr), empty, empty,
-                        True, sat_guess, viol_guess, True, rank_tol, rounds)
+                        True, sat_guess, viol_guess, True, rank_tol, rounds, False)
 
 
 @njit
@@ -117,7 +123,7 @@ def guessed_active_set(n_elastic, w, lam):
 
 @njit
 def polish_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, sat_guess,
-                 viol_guess, ratio_test, rank_tol, rounds):
+                 viol_guess, ratio_test, rank_tol, rounds, at_scale):
     """:func:`solver.polish.polish_level` without explicit active rows: from ``z0``, the
     guess (``has_guess``) or the one ``w``, ``lam`` suggest (priorities by confidence);
     an accepted point that ran far along the level's optimal set is moved back towards
@@ -128,13 +134,13 @@ def polish_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, s
     """
     st, z, r_eq, r, w_new, lam_new, kk, sat, viol, S, V = _polish_rounds(
         E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, sat_guess, viol_guess,
-        ratio_test, rank_tol, rounds)
+        ratio_test, rank_tol, rounds, at_scale)
     if st == 1 and _far_from_start(A, r0, z):
         moved, z_near = _toward_start(E, r_eq0, A, r0, z, V, S, sat, viol, rank_tol)
         if moved:
             st2, z2, r_eq2, r2, w2, lam2, kk2, _, _, _, _ = _polish_rounds(
                 E, r_eq0, A, r0, n_elastic, row_scale, z_near, w, lam, True, sat.copy(),
-                viol.copy(), False, rank_tol, 1)
+                viol.copy(), False, rank_tol, 1, False)
             if st2 == 1 and np.abs(z2).max() < np.abs(z).max():
                 return st2, z2, r_eq2, r2, w2, lam2, kk2
     return st, z, r_eq, r, w_new, lam_new, kk
@@ -204,7 +210,7 @@ def _toward_start(E, r_eq0, A, r0, z, V, S, sat, viol, rank_tol):
             C = gather_rows(A, H)
             c = -r0[H]
             qr, tau, grank, grows, gd = guessed_rows(C, a_norm[H], rank_tol, False, empty)
-            z_near = guessed_step(qr, tau, grank, grows, gd, O, o0, c, rank_tol)
+            z_near = guessed_step(qr, tau, grank, grows, gd, O, o0, c, rank_tol, 0.0)
         elif O.shape[0]:
             z_near = lstsq_min_norm(O, -o0, rank_tol)
         else:
@@ -233,7 +239,7 @@ def _toward_start(E, r_eq0, A, r0, z, V, S, sat, viol, rank_tol):
 
 @njit
 def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, sat_guess,
-                   viol_guess, ratio_test, rank_tol, rounds):
+                   viol_guess, ratio_test, rank_tol, rounds, at_scale):
     """The active-set rounds of :func:`polish_level`; also returns the final guess
     ``sat``, ``viol`` and its rows ``S``, ``V``."""
     mi, nr = A.shape
@@ -284,7 +290,8 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
             else:
                 qr, tau, grank, grows, gd = guessed_rows(C, a_norm[S], rank_tol, True,
                                                          confidence[S])
-            z = z_cur + guessed_step(qr, tau, grank, grows, gd, O, o, c, rank_tol)
+            z = z_cur + guessed_step(qr, tau, grank, grows, gd, O, o, c, rank_tol,
+                                     widest_column(O) if at_scale else 0.0)
         elif O.shape[0]:
             z = z_cur + lstsq_min_norm(O, -o, rank_tol)
         else:
@@ -473,7 +480,8 @@ def crossover_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, rank_tol, rounds)
         if have_rows:
             qr, tau, grank, grows, gd = guessed_rows(gather_rows(A, S), a_norm[S], rank_tol,
                                                      False, empty)
-            d = guessed_step(qr, tau, grank, grows, gd, O, o, -r[S], rank_tol)
+            d = guessed_step(qr, tau, grank, grows, gd, O, o, -r[S], rank_tol,
+                             widest_column(O))
         elif O.shape[0]:
             d = lstsq_min_norm(O, -o, rank_tol)
         else:
@@ -550,7 +558,7 @@ def crossover_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, rank_tol, rounds)
                     continue
         viol = elastic & (r < -feas_tol)
         return polish_level(E, r_eq0, A, r0, n_elastic, row_scale, z, empty, empty, True,
-                            sat.copy(), viol, True, rank_tol, 3)
+                            sat.copy(), viol, True, rank_tol, 3, True)
     return 0, z, r_eq0, r, r, r, 0.0
 
 

@@ -18,7 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import lapack
 
-__all__ = ["NullspaceStage", "nullspace_basis", "upper_solve", "lstsq_basic", "lstsq_min_norm"]
+__all__ = ["NullspaceStage", "nullspace_basis", "upper_solve", "lstsq_basic", "lstsq_min_norm",
+           "lstsq_min_norm_at_scale", "widest_column"]
 
 
 def upper_solve(R: np.ndarray, b: np.ndarray, trans: bool = False) -> np.ndarray:
@@ -60,6 +61,34 @@ def lstsq_min_norm(M: np.ndarray, b: np.ndarray, rank_tol: float) -> np.ndarray:
     if info != 0:  # pragma: no cover - argument error
         raise RuntimeError(f"dgelsy failed with info={info}")
     return x[:k, 0]
+
+
+
+def widest_column(M: np.ndarray) -> float:
+    """The largest Euclidean norm of ``M``'s columns (0 without rows)."""
+    if not M.shape[0]:
+        return 0.0
+    return float(np.sqrt(np.max(np.einsum("ij,ij->j", M, M), initial=0.0)))
+
+
+def lstsq_min_norm_at_scale(M: np.ndarray, b: np.ndarray, rank_tol: float,
+                            scale: float) -> np.ndarray:
+    """:func:`lstsq_min_norm` with the rank decided against ``scale``, not ``M``'s own size.
+
+    ``M`` is a projection of a matrix whose columns are at most ``scale`` long (the
+    objective rows restricted to the nullspace of a working set): directions along
+    which ``M`` is below ``rank_tol * scale`` count as zero, even where all of ``M`` is
+    that small. With the relative rule alone, a projection that is rounding noise
+    everywhere passes as full rank and gives steps of 1e13 (the crossover on the
+    velocity level of ``examples/push_recovery.py`` at its cap, 4 working-set
+    directions left in which the objective is flat to 1e-13).
+    """
+    if M.size:
+        widest = widest_column(M)
+        if widest <= rank_tol * scale:
+            return np.zeros(M.shape[1])
+        rank_tol = max(rank_tol, rank_tol * scale / widest)
+    return lstsq_min_norm(M, b, rank_tol)
 
 
 def lstsq_basic(M: np.ndarray, b: np.ndarray, rank_tol: float) -> np.ndarray:

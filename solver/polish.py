@@ -34,7 +34,7 @@ import scipy.optimize
 
 from scipy.linalg import lapack
 
-from .nullspace import lstsq_min_norm, upper_solve
+from .nullspace import lstsq_min_norm, lstsq_min_norm_at_scale, upper_solve, widest_column
 
 __all__ = ["PolishedPoint", "polish_level"]
 
@@ -132,8 +132,11 @@ class _GuessedRows:
                                      self.tau, B, max(1, 64 * B.shape[1]))
         return out
 
-    def step(self, O: np.ndarray, o: np.ndarray, c: np.ndarray, rank_tol: float) -> np.ndarray:
-        """The minimum-norm ``dz`` with ``C_rows dz = c_rows`` minimising ``||O dz + o||``."""
+    def step(self, O: np.ndarray, o: np.ndarray, c: np.ndarray, rank_tol: float,
+             scale: float = 0.0) -> np.ndarray:
+        """The minimum-norm ``dz`` with ``C_rows dz = c_rows`` minimising ``||O dz + o||``;
+        ``scale`` > 0: the least-squares part's rank decided against it
+        (:func:`solver.nullspace.lstsq_min_norm_at_scale`)."""
         r = self.rank
         # Q^T dz = [p; y]: p fixed by the rows, y free (orthonormal nullspace coordinates)
         p = upper_solve(self.qr[:r, :r], self.d * c[self.rows], trans=True) if r else np.zeros(0)
@@ -141,7 +144,9 @@ class _GuessedRows:
         py[:r] = p
         if O.shape[0] and py.size > r:
             Wt = self._q(np.asfortranarray(O.T), trans=True)  # (O Q)^T
-            py[r:] = lstsq_min_norm(Wt[r:].T, -(o + Wt[:r].T @ p), rank_tol)
+            M, rhs = Wt[r:].T, -(o + Wt[:r].T @ p)
+            py[r:] = (lstsq_min_norm_at_scale(M, rhs, rank_tol, scale) if scale > 0.0
+                      else lstsq_min_norm(M, rhs, rank_tol))
         return self._q(py[:, None], trans=False)[:, 0]
 
     def multipliers(self, grad: np.ndarray) -> np.ndarray:
@@ -273,7 +278,8 @@ FIRST_PRIORITY = 1e4
 
 def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
                  fixed=None, rounds: int = 3, guess=None,
-                 ratio_test: bool | None = None, near_start: bool = True) -> PolishedPoint | None:
+                 ratio_test: bool | None = None, near_start: bool = True,
+                 at_scale: bool = False) -> PolishedPoint | None:
     """Try to turn an interior point into the exact optimum of the level.
 
     Parameters are those of :func:`solver.ipm.solve_level` plus the current
@@ -287,8 +293,9 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
     rows by a ratio test from the last point that kept them all: the first row to
     block, with the rows that block at the same point. ``ratio_test`` (default: with a
     ``guess``) takes those steps without one too; ``z0`` must then keep every hard row
-    (the crossover at the iteration cap). Returns None when no candidate passed the
-    KKT check.
+    (the crossover at the iteration cap). ``at_scale``: the objective's rank in the
+    guess's nullspace decided against the objective rows' length (as the crossover's
+    steps, :func:`crossover_level`). Returns None when no candidate passed the KKT check.
     """
     elastic = gamma > 0.0
     hard_row = ~elastic
@@ -329,7 +336,8 @@ def polish_level(E, r_eq0, A, r0, gamma, row_scale, z0, w, lam, options,
                 norms = np.concatenate((np.sqrt(np.einsum("ij,ij->i", fixed, fixed)), norms))
                 prio = np.concatenate((np.full(nf, np.inf), np.zeros(S.size) if prio is None else prio))
             rows = _GuessedRows(C, norms, prio, options.rank_tol)
-            z = z_cur + rows.step(O, o, c, options.rank_tol)
+            z = z_cur + rows.step(O, o, c, options.rank_tol,
+                                  widest_column(O) if at_scale else 0.0)
         elif O.shape[0]:
             z = z_cur + lstsq_min_norm(O, -o, options.rank_tol)
         else:
@@ -533,7 +541,9 @@ def crossover_level(E, r_eq0, A, r0, gamma, row_scale, z0, options, fixed=None,
                 c = np.concatenate((fixed @ (z0 - z), c))
                 norms = np.concatenate((np.sqrt(np.einsum("ij,ij->i", fixed, fixed)), norms))
             rows = _GuessedRows(C, norms, None, options.rank_tol)
-            d = rows.step(O, o, c, options.rank_tol)
+            # the objective's rank in the working set's nullspace against the objective
+            # rows' own length: a direction it barely sees is no direction
+            d = rows.step(O, o, c, options.rank_tol, widest_column(O))
         elif O.shape[0]:
             d = lstsq_min_norm(O, -o, options.rank_tol)
         else:
@@ -601,5 +611,5 @@ def crossover_level(E, r_eq0, A, r0, gamma, row_scale, z0, options, fixed=None,
                     continue
         viol = elastic & (r < -feas_tol)
         return polish_level(E, r_eq0, A, r0, gamma, row_scale, z, None, None, options, fixed,
-                            rounds=3, guess=(sat.copy(), viol), ratio_test=True)
+                            rounds=3, guess=(sat.copy(), viol), ratio_test=True, at_scale=True)
     return None

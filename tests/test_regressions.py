@@ -57,6 +57,13 @@ ends certified within the cap for every method:
 * ``far_pushed_level``: level 1 with a contradictory pair runs to ``|z|`` = 1.9e5; level 2
   then stopped at the cap for every method, nf 6.4 and snf 2.4 times (relative) above its
   optimum.
+* ``push_velocity_level``: the velocity level of ``examples/push_recovery.py`` at tick
+  403 (258 projected higher-level rows in 46 variables, 38 equalities; 69 rows on their
+  bounds at the optimum): at the cap the crossover's working set left 4 directions in
+  which the objective is flat to 1e-13, its relative rank test kept them, and the step
+  of norm 5e13 found no descent; every method stopped at the cap (auto, nf, snf up to
+  5e-6 relative above the optimum; tick 400's level, not stored, 2.6 %). The objective's
+  rank in the working set's nullspace is now decided against the objective rows' length.
 * ``schur_dependent_saturated``: snf, dependent saturated rows with explicit active
   rows: their basic multipliers were negative, a released row broke, came back, cycled.
   With ls, level 3's hard rows contradict each other by 2e-9 (one started that far
@@ -97,7 +104,7 @@ def test_all_regressions_present():
                     "rounding_violation_activated", "violated_row_inside",
                     "warm_one_sided_gradient", "zero_column_nnls"]
     assert CAPPED == ["crossover_cycle", "far_optimal_set", "far_optimal_set_blocked",
-                      "far_pushed_level", "schur_dependent_saturated",
+                      "far_pushed_level", "push_velocity_level", "schur_dependent_saturated",
                       "schur_equalities_stall", "schur_regularised_equalities",
                       "slow_pushed_level", "stationarity_rounding"]
 

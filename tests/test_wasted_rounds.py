@@ -1,12 +1,13 @@
 """Work the solver must not repeat on a level that stops at the iteration cap.
 
-``data/push_velocity_level.npz``: the velocity-regularisation level of
+``regressions/capped/push_velocity_level.npz``: the velocity-regularisation level of
 ``examples/push_recovery.py`` (Talos, hierarchy B, tick 403, three ticks into the push) as
 it reached the IPM: level 1 holds its 258 projected higher-level rows (``A z >= -r0``),
-level 2 its 38 projected equalities in 46 variables. With the default options this level
-stops at the cap of 20 Newton iterations, and neither the refinement nor the crossover
-certifies its point (it keeps the capped iterate, as on that tick of the push). Two
-pieces of wasted work made that tick the slowest of the run:
+level 2 its 38 projected equalities in 46 variables. With the default options its IPM
+stops at the cap of 20 Newton iterations and the crossover certifies the optimum
+(``tests/test_regressions.py`` checks the answer for every method). Here the crossover is
+made to fail, or the level is scaled so that it stays at the cap, to check two pieces of
+wasted work that made that tick of the push the slowest of the run:
 
 * the retry of a capped level with scaled hard-row multipliers (``solver.nipm
   ._retry_level``) when the scaling raised no multiplier above its unit start: the same
@@ -23,10 +24,10 @@ import pytest
 import solver.ipm as ipm
 import solver.nipm as nipm
 import solver.polish as polish
-from make_references import load_npz_levels
+from make_references import load_npz_levels, load_reference
 from solver import Options, core, solve
 
-DATA = Path(__file__).parent / "data" / "push_velocity_level.npz"
+DATA = Path(__file__).parent / "data" / "regressions" / "capped" / "push_velocity_level.npz"
 
 
 def levels(scale: float = 1.0):
@@ -48,9 +49,14 @@ def count_level_solves(monkeypatch) -> list:
     return calls
 
 
+def crossover_fails(monkeypatch) -> None:
+    monkeypatch.setattr(ipm, "crossover_level", lambda *args, **kwargs: None)
+
+
 @pytest.mark.parametrize("method", ["auto", "nf", "ls"])
 def test_no_retry_that_repeats_the_first_run(monkeypatch, method):
     lv, n = levels()
+    crossover_fails(monkeypatch)
     calls = count_level_solves(monkeypatch)
     res = nipm.solve(lv, method, n=n, options=Options())
     assert res.levels[1].status == "max_iter"   # the level this file is about
@@ -67,30 +73,42 @@ def test_the_scaled_retry_still_runs_where_it_changes_the_start(monkeypatch):
 
 
 def test_crossover_stops_at_a_round_that_would_repeat(monkeypatch):
-    lv, n = levels()
-    factorisations = [0]
-    original_rows = polish._GuessedRows.__init__
+    """A line search that finds no descent (forced here) and no row that joins: the
+    crossover gives up at once instead of repeating that round 60 times."""
+    data = np.load(DATA)
+    E, e = data["problem_1_A_eq"], -data["problem_1_b_eq"]
+    A, r0 = data["problem_0_A_in"], -data["problem_0_lb"]
+    steps = [0]
+    original = polish.lstsq_min_norm
 
-    def counted_rows(self, *args, **kwargs):
-        factorisations[0] += 1
-        original_rows(self, *args, **kwargs)
-    monkeypatch.setattr(polish._GuessedRows, "__init__", counted_rows)
+    def counted(*args, **kwargs):
+        steps[0] += 1
+        return original(*args, **kwargs)
+    monkeypatch.setattr(polish, "lstsq_min_norm", counted)   # the step with no working row
+    monkeypatch.setattr(polish, "_line_minimum", lambda *args: 0.0)
+    m = A.shape[0]
+    out = polish.crossover_level(E, e, A, r0, np.zeros(m), np.ones(m), np.zeros(A.shape[1]),
+                                 Options(), rounds=60)
+    assert out is None and steps[0] == 1, steps
+
+
+@pytest.mark.parametrize("method", ["auto", "nf", "ls", "snf"])
+def test_the_crossover_certifies_the_capped_level(monkeypatch, method):
+    lv, n = levels()
     runs = []
     original = ipm.crossover_level
 
     def crossover(*args, **kwargs):
-        before = factorisations[0]
         out = original(*args, **kwargs)
-        runs.append((out is None, factorisations[0] - before, kwargs.get("rounds")))
+        runs.append(out is not None)
         return out
     monkeypatch.setattr(ipm, "crossover_level", crossover)
-    res = nipm.solve(lv, "nf", n=n, options=Options())
-    assert res.levels[1].status == "max_iter"
-    assert runs, "the crossover did not run"
-    for failed, count, rounds in runs:
-        assert rounds == ipm.CROSSOVER_ROUNDS
-        # it stalls after a few rounds: it gave up there instead of repeating the round
-        assert failed and count < rounds // 4, runs
+    res = nipm.solve(lv, method, n=n, options=Options())
+    ref = load_reference(DATA)
+    assert res.levels[1].status == "converged" and res.levels[1].iterations == 20
+    if method != "snf":   # snf: the Schur form's refinement, its own path at the cap
+        assert runs == [True], runs
+    assert abs(res.f[1] - ref["f"][1]) <= 1e-8 * ref["f"][1], (res.f, ref["f"])
 
 
 @pytest.mark.skipif(not core.compiled_path_enabled(),
