@@ -6,8 +6,8 @@ it reached the IPM: level 1 holds its 258 projected higher-level rows (``A z >= 
 level 2 its 38 projected equalities in 46 variables. With the default options its IPM
 stops at the cap of 20 Newton iterations and the crossover certifies the optimum
 (``tests/test_regressions.py`` checks the answer for every method). Here the crossover is
-made to fail, or the level is scaled so that it stays at the cap, to check two pieces of
-wasted work that made that tick of the push the slowest of the run:
+made to fail, to check two pieces of wasted work that made that tick of the push the
+slowest of the run:
 
 * the retry of a capped level with scaled hard-row multipliers (``solver.nipm
   ._retry_level``) when the scaling raised no multiplier above its unit start: the same
@@ -66,6 +66,7 @@ def test_no_retry_that_repeats_the_first_run(monkeypatch, method):
 
 def test_the_scaled_retry_still_runs_where_it_changes_the_start(monkeypatch):
     lv, n = levels(scale=100.0)   # gradient 1e4 times larger: hard multipliers start at ~2e2
+    crossover_fails(monkeypatch)
     calls = count_level_solves(monkeypatch)
     res = nipm.solve(lv, "nf", n=n, options=Options())
     assert res.levels[1].status == "max_iter"
