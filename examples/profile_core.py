@@ -24,6 +24,7 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import argparse  # noqa: E402
 import re  # noqa: E402
 import shutil  # noqa: E402
 import subprocess  # noqa: E402
@@ -109,8 +110,8 @@ def write_perf_map() -> int:
                     base = addr - off
         if base is not None:
             lines += [f"{base + off:x} {size:x} {short_name(name)}\n" for off, size, name in syms]
-    funcs = [(lib_name, nrt.rtsys.library.get_pointer_to_function(lib_name))
-             for lib_name in ("nrt_atomic_add", "nrt_atomic_sub", "nrt_atomic_cas",
+    funcs = [(name, nrt.rtsys.library.get_pointer_to_function(name))
+             for name in ("nrt_atomic_add", "nrt_atomic_sub", "nrt_atomic_cas",
                               "NRT_MemInfo_data_fast", "NRT_incref", "NRT_decref")]
     funcs = sorted((a, n) for n, a in funcs if a)
     for i, (addr, name) in enumerate(funcs):  # sizes: up to the next one (16 bytes each)
@@ -189,7 +190,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--top", type=int, default=30)
     ap.add_argument("--no-perf", action="store_true", help="no profile: workload and map only")
-    ap.add_argument("--child", action="store_true", help=argparse_hidden())
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child or args.no_perf or shutil.which("perf") is None:
         if not (args.child or args.no_perf):
@@ -229,11 +230,6 @@ def main(argv=None) -> int:
                                         "seconds": args.seconds, "profile": prof})
     print(f"wrote {path}")
     return 0
-
-
-def argparse_hidden() -> str:
-    import argparse
-    return argparse.SUPPRESS
 
 
 if __name__ == "__main__":

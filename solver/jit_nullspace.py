@@ -74,7 +74,7 @@ def widest_column(M):
 @njit
 def lstsq_min_norm_at_scale(M, b, rank_tol, scale):
     """:func:`solver.nullspace.lstsq_min_norm_at_scale`."""
-    if M.shape[0] and M.shape[1]:
+    if scale > 0.0 and M.shape[0] and M.shape[1]:
         widest = widest_column(M)
         if widest <= rank_tol * scale:
             return np.zeros(M.shape[1])

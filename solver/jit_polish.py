@@ -68,11 +68,7 @@ def guessed_step(qr, tau, rank, rows, d, O, o, c, rank_tol, scale):
     if O.shape[0] and nv > r:
         Wt, info = lapack.ormqr(qr, tau, np.ascontiguousarray(O.T), True)   # (O Q)^T
         rhs = -(o + np.ascontiguousarray(Wt[:r].T) @ py[:r])
-        M = np.ascontiguousarray(Wt[r:].T)
-        if scale > 0.0:
-            py[r:] = lstsq_min_norm_at_scale(M, rhs, rank_tol, scale)
-        else:
-            py[r:] = lstsq_min_norm(M, rhs, rank_tol)
+        py[r:] = lstsq_min_norm_at_scale(np.ascontiguousarray(Wt[r:].T), rhs, rank_tol, scale)
     out, info = lapack.ormqr(qr, tau, py, False)
     return out
 
@@ -278,18 +274,16 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
         if have_rows:
             C = gather_rows(A, S)
             c = -r_cur[S]
-            if has_guess and not has_first:
-                qr, tau, grank, grows, gd = guessed_rows(C, a_norm[S], rank_tol, False,
-                                                         confidence)
-            elif has_guess:
-                qr, tau, grank, grows, gd = guessed_rows(C, a_norm[S], rank_tol, True,
-                                                         first[S])
+            # pivoting priorities: none from a warm guess, the IPM's confidences else;
+            # rows pushed past their bound first
+            if has_guess:
+                prio = first[S]
             elif has_first:
-                qr, tau, grank, grows, gd = guessed_rows(C, a_norm[S], rank_tol, True,
-                                                         confidence[S] + first[S])
+                prio = confidence[S] + first[S]
             else:
-                qr, tau, grank, grows, gd = guessed_rows(C, a_norm[S], rank_tol, True,
-                                                         confidence[S])
+                prio = confidence[S]
+            qr, tau, grank, grows, gd = guessed_rows(C, a_norm[S], rank_tol,
+                                                     has_first or not has_guess, prio)
             z = z_cur + guessed_step(qr, tau, grank, grows, gd, O, o, c, rank_tol,
                                      widest_column(O) if at_scale else 0.0)
         elif O.shape[0]:

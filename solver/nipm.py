@@ -245,7 +245,8 @@ def _retry_level(res, E, e, A, r0, mi, row_scale, linear, space, options):
         again = solve_level(E, e, A, r0, mi, row_scale, fallback, options,
                             fixed=space.fixed_rows())
     else:
-        if not hard_multiplier_start(E, e, A, r0, mi) > np.min(np.maximum(row_scale[mi:], 1e-8), initial=np.inf):
+        unit = np.min(np.maximum(row_scale[mi:], 1e-8), initial=np.inf)  # the unit start
+        if hard_multiplier_start(E, e, A, r0, mi) <= unit:
             return res
         again = solve_level(E, e, A, r0, mi, row_scale, linear, options,
                             fixed=space.fixed_rows(), scaled_start=True)

@@ -63,11 +63,8 @@ def lstsq_min_norm(M: np.ndarray, b: np.ndarray, rank_tol: float) -> np.ndarray:
     return x[:k, 0]
 
 
-
 def widest_column(M: np.ndarray) -> float:
     """The largest Euclidean norm of ``M``'s columns (0 without rows)."""
-    if not M.shape[0]:
-        return 0.0
     return float(np.sqrt(np.max(np.einsum("ij,ij->j", M, M), initial=0.0)))
 
 
@@ -81,9 +78,10 @@ def lstsq_min_norm_at_scale(M: np.ndarray, b: np.ndarray, rank_tol: float,
     that small. With the relative rule alone, a projection that is rounding noise
     everywhere passes as full rank and gives steps of 1e13 (the crossover on the
     velocity level of ``examples/push_recovery.py`` at its cap, 4 working-set
-    directions left in which the objective is flat to 1e-13).
+    directions left in which the objective is flat to 1e-13). ``scale`` <= 0: exactly
+    :func:`lstsq_min_norm`.
     """
-    if M.size:
+    if scale > 0.0 and M.size:
         widest = widest_column(M)
         if widest <= rank_tol * scale:
             return np.zeros(M.shape[1])

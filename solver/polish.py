@@ -144,9 +144,7 @@ class _GuessedRows:
         py[:r] = p
         if O.shape[0] and py.size > r:
             Wt = self._q(np.asfortranarray(O.T), trans=True)  # (O Q)^T
-            M, rhs = Wt[r:].T, -(o + Wt[:r].T @ p)
-            py[r:] = (lstsq_min_norm_at_scale(M, rhs, rank_tol, scale) if scale > 0.0
-                      else lstsq_min_norm(M, rhs, rank_tol))
+            py[r:] = lstsq_min_norm_at_scale(Wt[r:].T, -(o + Wt[:r].T @ p), rank_tol, scale)
         return self._q(py[:, None], trans=False)[:, 0]
 
     def multipliers(self, grad: np.ndarray) -> np.ndarray:
