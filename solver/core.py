@@ -16,7 +16,7 @@ twins of the numpy modules are ``solver/jit_*.py``, one per module, with the sam
 Which path runs: the compiled one when numba is installed and not disabled
 (``NUMBA_DISABLE_JIT=1``), unless ``HLSP_COMPILED=0``; ``HLSP_COMPILED=1`` runs the
 twins even as plain Python (for debugging them). The first call compiles them (about
-four to five minutes on a loaded 2-core machine, once per machine and source version:
+three minutes on a 2-core machine, once per machine and source version:
 numba's cache, see :mod:`solver.jit`); if that fails, one warning is logged and the
 numpy solver serves every call.
 """

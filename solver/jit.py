@@ -42,6 +42,21 @@ different sources sharing one ``NUMBA_CACHE_DIR`` overwrite each other's entries
 but each recompiles). ``NUMBA_DEBUG_CACHE=1`` makes numba print every cache lookup, save and
 load.
 
+What the first compile costs
+----------------------------
+About half of it is numba typing and lowering the Python code, the other half LLVM. numba
+links the code of every compiled callee into each caller's module and optimises and emits
+that module again, so a function's compile includes its whole call tree, once for every
+compiled function above it in the chain. A compiled wrapper around the solve, or around
+the level's interior point, costs its whole tree once more: ``solve_packed_ipm`` calling
+a ``_solve_packed`` that did the work cost 18 s on a 2-core machine. Functions of the
+core's call chain with one caller, or with a short body, are therefore declared
+``@njit(inline="always")`` (numba inlines their code into the caller before typing;
+``solver.jit_ipm.retry_level``, ``solver.jit_polish.polish_level``), which took the first
+compile from about 215 s to 168 s. Inlining more (``solve_level``, ``crossover_level``)
+saved nothing: one huge function optimises more slowly. Each call site of an inlined
+function types and compiles its body again.
+
 This module only prepares compilation; it compiles nothing itself.
 """
 

@@ -210,17 +210,15 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
             if st < 0:
                 return -1, z, r_eq, r, w.copy(), lam.copy(), iterations, kkt, False, form
             if st == 0 and last:
+                zk = z
                 if ne < mi:
                     zk, _ = _keep_hard_rows(z, A, r0, ne)
                     st, pz, pre, pr, pw, pl, pk = polish_level(
                         E, r_eq0, A, r0, ne, row_scale, zk, w, lam, False, sat_guess,
                         viol_guess, True, rank_tol, CROSSOVER_ROUNDS, False)
-                    if st == 0:
-                        st, pz, pre, pr, pw, pl, pk = crossover_level(
-                            E, r_eq0, A, r0, ne, row_scale, zk, rank_tol, CROSSOVER_ROUNDS)
-                else:
+                if st == 0:
                     st, pz, pre, pr, pw, pl, pk = crossover_level(
-                        E, r_eq0, A, r0, ne, row_scale, z, rank_tol, CROSSOVER_ROUNDS)
+                        E, r_eq0, A, r0, ne, row_scale, zk, rank_tol, CROSSOVER_ROUNDS)
                 if st < 0:
                     return -1, z, r_eq, r, w.copy(), lam.copy(), iterations, kkt, False, form
             if st == 1:
@@ -306,7 +304,7 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
     return 0, z, r_eq, r, w.copy(), lam.copy(), iterations, kkt, converged, form
 
 
-@njit
+@njit(inline="always")   # one caller: see solver.jit, "What the first compile costs"
 def retry_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
                 viol_guess):
     """:func:`solver.ipm.solve_level` then, at the cap with refinement on, the retry of

@@ -74,13 +74,6 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
     """The whole solve, cold or warm (``ws_levels = 0``: no warm start), with the
     interior point where a level needs it; options in ``opt`` (see
     :data:`solver.jit_ipm.OPT`); five integers per level (the fifth: Newton iterations)."""
-    return _solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
-                         ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, opt)
-
-
-@njit
-def _solve_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
-                  ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, opt):
     ni = 5      # integers per level before its row lists
     rank_tol = opt[OPT_RANK_TOL]
     xi = opt[OPT_XI]

@@ -3,8 +3,8 @@ explicit active rows): the active-set refinement of one level and its KKT check.
 
 ``_GuessedRows`` becomes :func:`guessed_rows` (its factors as a tuple) with
 :func:`guessed_step` and :func:`guessed_multipliers`.
-Status of :func:`polish_level_warm`: 1 accepted, 0 no candidate passed (the IPM must run),
--1 the non-negative multipliers need NNLS (not ported: the caller falls back).
+Status of :func:`polish_level`: 1 accepted, 0 no candidate passed (the IPM must run),
+-1 NNLS reached its iteration cap (scipy raises there: the caller falls back).
 """
 
 from __future__ import annotations
@@ -91,19 +91,6 @@ def gather_rows(A, idx):
 
 
 @njit
-def polish_level_warm(E, r_eq0, A, r0, n_elastic, row_scale, sat_guess, viol_guess,
-                      rank_tol, rounds):
-    """:func:`solver.polish.polish_level` from ``z0 = 0`` with a guess (ratio test).
-
-    Returns ``(status, z, r_eq, r, w, lam, kkt_norm)``.
-    """
-    nr = A.shape[1]
-    empty = np.zeros(0)
-    return polish_level(E, r_eq0, A, r0, n_elastic, row_scale, np.zeros(nr), empty, empty,
-                        True, sat_guess, viol_guess, True, rank_tol, rounds, False)
-
-
-@njit
 def guessed_active_set(n_elastic, w, lam):
     """``(saturated, violated)`` masks an interior point suggests (as the numpy twin)."""
     mi = w.size
@@ -117,7 +104,7 @@ def guessed_active_set(n_elastic, w, lam):
     return sat, viol
 
 
-@njit
+@njit(inline="always")   # see solver.jit, "What the first compile costs"
 def polish_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess, sat_guess,
                  viol_guess, ratio_test, rank_tol, rounds, at_scale):
     """:func:`solver.polish.polish_level` without explicit active rows: from ``z0``, the
