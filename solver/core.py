@@ -1,13 +1,13 @@
 """The entry point :func:`solve`: the compiled core, else the numpy solver.
 
 Same signature and :class:`~solver.result.Result` as :func:`solver.nipm.solve` (the
-numpy solver, the reference). A solve with method auto / nf / ls and no multipliers,
-cold or warm-started, runs as ONE compiled call
+numpy solver, the reference). A solve with method auto / nf / ls, cold or
+warm-started, with or without multipliers, runs as ONE compiled call
 (:func:`solver.jit_nipm.solve_packed_ipm`: standard form, the level loop, the interior
 point of each level (Mehrotra's predictor-corrector in the Newton form of rule (28), the
 refinement, the crossover at the cap, the retry), the warm-started refinement, virtual
-level, nullspace updates, inactive set, the result's residuals). What it does not take
-goes to the numpy solver: snf, multipliers and invalid arguments (``"cold"``), invalid
+level, nullspace updates, inactive set, the result's residuals and multipliers). What it does not take
+goes to the numpy solver: snf and invalid arguments (``"cold"``), invalid
 values (``"invalid"``: the numpy solver gives the message), and the rare solve where
 NNLS reaches its iteration cap (scipy raises there) or the normal equations do not
 factorise (``"nnls"``, ``"factorization"``). :data:`FALLBACKS` counts why. The compiled
@@ -169,9 +169,9 @@ def solve(levels, method="auto", options=None, n=None, warm_start=None) -> Resul
     Result
     """
     options = _DEFAULT if options is None else options
-    if (method not in _METHOD or not isinstance(options, Options) or options.multipliers
+    if (method not in _METHOD or not isinstance(options, Options)
             or not (warm_start is None or isinstance(warm_start, WarmStart))):
-        FALLBACKS["cold"] += 1   # snf, multipliers, invalid arguments: the numpy solver
+        FALLBACKS["cold"] += 1   # snf, invalid arguments: the numpy solver
         return nipm.solve.__wrapped__(levels, method, options, n, warm_start)
     if not compiled_path_enabled():
         FALLBACKS["disabled"] += 1
@@ -196,7 +196,7 @@ def solve_packed_levels(packed: PackedLevels, method: str = "auto",
     compiled path does not take, go to the numpy solver with the levels as ``Level``
     views, which names the problem)."""
     options = _DEFAULT if options is None else options
-    if (method not in _METHOD or not isinstance(options, Options) or options.multipliers
+    if (method not in _METHOD or not isinstance(options, Options)
             or not (warm_start is None or isinstance(warm_start, WarmStart))
             or not compiled_path_enabled()):
         return solve(packed.levels(), method, options, packed.n, warm_start)
@@ -220,14 +220,16 @@ def _solve_compiled(packed: PackedLevels, method, options, warm_start, levels, t
         FALLBACKS[_REASON[int(iout[0])]] += 1
         return nipm.solve.__wrapped__(packed.levels() if levels is None else levels, method,
                                       options, n, warm_start)
-    return PackedResult(packed, fout, iout, time.perf_counter() - t0, options.max_iter)
+    return PackedResult(packed, fout, iout, time.perf_counter() - t0, options.max_iter,
+                        options.multipliers)
 
 
 def _options_array(options: Options) -> np.ndarray:
     """The options as the compiled call reads them (solver.jit_ipm.OPT's order)."""
     return np.array([options.tol, options.tol_complementarity, options.activation_threshold,
                      options.rank_tol, options.regularization, options.fraction_to_boundary,
-                     options.polish_trigger, options.max_iter, 1.0 if options.polish else 0.0])
+                     options.polish_trigger, options.max_iter, 1.0 if options.polish else 0.0,
+                     1.0 if options.multipliers else 0.0])
 
 
 _OPT = _options_array(_DEFAULT)   # (writeable: a read-only array is another type to numba)

@@ -22,9 +22,9 @@ from .jit_newton_system import LS, NF, begin, factor, solve
 from .jit_polish import crossover_level, guessed_active_set, polish_level
 
 OPT_TOL, OPT_TOL_C, OPT_XI, OPT_RANK_TOL, OPT_REG, OPT_FTB, OPT_TRIGGER, OPT_MAX_ITER, \
-    OPT_POLISH = range(9)
+    OPT_POLISH, OPT_MULT = range(10)
 OPT = ("tol", "tol_complementarity", "activation_threshold", "rank_tol", "regularization",
-       "fraction_to_boundary", "polish_trigger", "max_iter", "polish")
+       "fraction_to_boundary", "polish_trigger", "max_iter", "polish", "multipliers")
 
 #: active-set steps of the crossover at the iteration cap (solver.ipm)
 CROSSOVER_ROUNDS = 60

@@ -6,7 +6,11 @@ and retry (:mod:`solver.jit_ipm`), virtual level, nullspace update, inactive set
 result's residuals, cold or warm-started. It returns two arrays:
 
 * ``fout`` (float64): ``x (n)``, ``kkt (L)``, ``f (L)``, then per level its ``eq_residual``,
-  ``in_violation`` and (if it has bounds) ``bound_violation``;
+  ``in_violation`` and (if it has bounds) ``bound_violation``; with multipliers (the option
+  ``OPT_MULT``) then ``L`` flags (1: level ``k``'s multipliers computed, 0: the level was
+  skipped) and per level ``k`` the multipliers of the rows of levels ``j < k``, per level
+  its equality rows, inequality rows and (if it has them) bounds, in the user's order
+  (:func:`level_multipliers`);
 * ``iout`` (int64): ``[status, level]`` then per level ``[status, method, n_remaining,
   n_virtual, iterations, c, active_eq (c), c, active_in (c), c, active_bounds (c), c,
   saturated keys (c), c, violated keys (c)]`` (``c = -1``: not recorded; level status 1
@@ -22,10 +26,10 @@ import numpy as np
 
 from .jit import njit
 from .jit_active_set import add, new_inactive, remove
-from .jit_ipm import OPT_POLISH, OPT_RANK_TOL, OPT_XI, retry_level
+from .jit_ipm import OPT_MULT, OPT_POLISH, OPT_RANK_TOL, OPT_XI, retry_level
 from .jit_polish import gather_rows
 from .jit_standard_form import SRC_BOUND, SRC_EQ, SRC_IN, standardize_packed
-from .jit_subspace import add_active, choose_method, project, scale_of
+from .jit_subspace import active_multipliers, add_active, choose_method, project, scale_of
 from .jit_warm_start import member, row_keys
 
 HOLD_TOL = 1e-12
@@ -78,6 +82,7 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
     rank_tol = opt[OPT_RANK_TOL]
     xi = opt[OPT_XI]
     polish = opt[OPT_POLISH] != 0.0
+    want_mult = opt[OPT_MULT] != 0.0
     if not valid_packed(A_eq, b_eq, A_in, lb, ub, x_lb, x_ub, has_x):
         iout = np.zeros(2, np.int64)
         iout[0] = 4
@@ -103,6 +108,20 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
     p = 2
     kkt = np.zeros(L)
     empty_i = np.zeros(0, np.int64)
+    # multipliers: level k's vector holds those of levels j < k from cum[j] on
+    cum = np.zeros(L + 1, np.int64)
+    for j in range(L):
+        cum[j + 1] = (cum[j] + eq_off[j + 1] - eq_off[j] + in_off[j + 1] - in_off[j]
+                      + (n if has_x[j] else 0))
+    mout = np.zeros(L + int(cum[:L].sum()) if want_mult else 0)
+    m_at = L
+    # the nullspace updates kept for the multipliers; each list is typed by a first
+    # element, then emptied (numba cannot type an empty list passed on before it grows)
+    stage_N, stage_rows, stage_norms, stage_owner = [N], [N], [kkt], [N]
+    stage_N.pop()
+    stage_rows.pop()
+    stage_norms.pop()
+    stage_owner.pop()
     for k in range(L):
         Ek = E[e_off[k]:e_off[k + 1]]
         ek = e[e_off[k]:e_off[k + 1]]
@@ -117,6 +136,8 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
         eik = e_idx[e_off[k]:e_off[k + 1]]
         me, mi = Ek.shape[0], Gk.shape[0]
         nr = N.shape[1]
+        if want_mult and k:
+            m_at += cum[k - 1]
         if nr == 0 or (me == 0 and mi == 0):
             iout[p:p + 5] = (0, -1, nr, 0, 0)
             p += ni
@@ -126,7 +147,7 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
             iout[p + 1] = -1
             p += 2
             continue
-        if me == 0:
+        if me == 0 and not want_mult:
             hold = True
             vals = Gk @ x - gk
             for i in range(mi):
@@ -193,6 +214,20 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
         x = x + N @ z
         w_g, lam_g = w[:mi], lam[:mi]
         w_h, lam_h = w[mi:], lam[mi:]
+        if want_mult:
+            # the level's objective gradient (v = -lam_g is the violation) minus the
+            # inactive rows' share
+            y = np.zeros(n)
+            for i in range(me):
+                y += r_eq[i] * Ek[i]
+            for i in range(mi):
+                y -= lam_g[i] * Gk[i]
+            for i in range(mh):
+                y -= lam_h[i] * inA[i]
+            mout[k] = 1.0
+            level_multipliers(y, st, mh, lam_h, stage_N, stage_rows, stage_norms,
+                              stage_owner, eq_off, in_off, cum, mout[m_at:m_at + cum[k]],
+                              rank_tol)
         act_h = (w_h < xi) & (lam_h > xi)
         viol = (w_g < xi * row_scale[:mi]) & (lam_g > xi * row_scale[:mi])
         vi = np.nonzero(viol)[0]
@@ -209,15 +244,33 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
         rows = np.vstack((np.ascontiguousarray(Ek), gather_rows(Gk, vi)))
         norms = np.concatenate((enk, gnk[vi]))
         dependency = np.concatenate((-lam_h[act_h], r_eq, -lam_g[vi]))   # if converged
-        if act_h.any():
-            ah = np.nonzero(act_h)[0]
+        ah = np.nonzero(act_h)[0]
+        # origins of the active rows (level, block, index, sign), for the multipliers:
+        # the virtual level's (a stored row is side * a / scale), then the level's own
+        owner = np.zeros((ah.size + me + vi.size if want_mult else 0, 4))
+        if want_mult:
+            for t in range(ah.size):
+                i = ah[t]
+                _origin(owner[t], inlev[i], insrc[i], inidx[i], inside[i] / st[6][i])
+            for i in range(me):
+                _origin(owner[ah.size + i], k, esk[i], eik[i], 1.0)
+            for t in range(vi.size):
+                i = vi[t]
+                _origin(owner[ah.size + me + t], k, gsk[i], gik[i], float(gdk[i]))
+        if ah.size:
             rows = np.vstack((gather_rows(inA, ah), rows))
             norms = np.concatenate((np.ones(ah.size), norms))
             mh = remove(st, mh, act_h)
         if rows.shape[0] and N.shape[1]:
-            N_new, changed = add_active(N, rows, norms, dependency, converged, me + vi.size,
-                                        rank_tol)
+            N_new, changed, implied = add_active(N, rows, norms, dependency, converged,
+                                                 me + vi.size, rank_tol)
             if changed:
+                if want_mult:   # the stage the multiplier recursion (A4) goes back over
+                    kept = np.nonzero(np.arange(rows.shape[0]) != implied)[0]
+                    stage_N.append(N)
+                    stage_rows.append(gather_rows(rows, kept))
+                    stage_norms.append(norms[kept])
+                    stage_owner.append(gather_rows(owner, kept))
                 N = N_new
                 n_scale, n_cols = scale_of(N)
         mh = add(st, mh, k, Gk, gk, gsk, gik, gdk, gnk, np.nonzero(~viol)[0])
@@ -248,4 +301,47 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
                 f += v * v
                 q += 1
         fout[n + L + k] = f
+    if want_mult:
+        return np.concatenate((fout[:q], mout)), iout[:p]
     return fout[:q], iout[:p]
+
+
+@njit
+def level_multipliers(y, st, mh, lam_h, stage_N, stage_rows, stage_norms, stage_owner,
+                      eq_off, in_off, cum, out, rank_tol):
+    """:func:`solver.nipm.level_multipliers` into ``out`` (level ``k``'s vector, level
+    ``j``'s rows from ``cum[j]`` on: equality rows, inequality rows, bounds): the
+    inactive rows' from the IPM (``lam_h``), the active rows' by recursion (A4).
+
+    ``y`` is the level's objective gradient minus the inactive rows' share.
+    """
+    lev, src, idx, side, scale = st[2], st[3], st[4], st[5], st[6]
+    for i in range(mh):
+        if lam_h[i] != 0.0:
+            out[_row_at(lev[i], src[i], idx[i], eq_off, in_off, cum)] += (
+                side[i] * lam_h[i] / scale[i])
+    for s, keep, mu in active_multipliers(y, stage_N, stage_rows, stage_norms, rank_tol):
+        owner = stage_owner[s]
+        for t in range(keep.size):
+            o = owner[keep[t]]
+            out[_row_at(int(o[0]), int(o[1]), int(o[2]), eq_off, in_off, cum)] += o[3] * mu[t]
+
+
+@njit
+def _origin(row, level, src, idx, sign):
+    """One row of an origin table: ``(level, block, index, sign)``."""
+    row[0] = level
+    row[1] = src
+    row[2] = idx
+    row[3] = sign
+
+
+@njit
+def _row_at(level, src, idx, eq_off, in_off, cum):
+    """Where row ``idx`` of block ``src`` of ``level`` sits in a multiplier vector."""
+    if src == SRC_EQ:
+        return cum[level] + idx
+    n_eq = eq_off[level + 1] - eq_off[level]
+    if src == SRC_IN:
+        return cum[level] + n_eq + idx
+    return cum[level] + n_eq + in_off[level + 1] - in_off[level] + idx

@@ -96,6 +96,19 @@ def qr_rank(qr, k, rank_tol):
 
 
 @njit
+def _normalised_rows(AN, row_norms_in, rank_tol):
+    """The rows of ``AN`` a nullspace update factorises (not implied by the active set:
+    projected norm above ``100 rank_tol`` times the original), each divided by its norm:
+    ``(keep, norms, rows)``."""
+    pn = row_norms(AN)
+    keep = np.nonzero(pn > rank_tol * np.maximum(row_norms_in, 1e-300) * 1e2)[0]
+    An = np.empty((keep.size, AN.shape[1]))
+    for i in range(keep.size):
+        An[i] = AN[keep[i]] / pn[keep[i]]
+    return keep, pn[keep], An
+
+
+@njit
 def nullspace_basis(AN, row_norms_in, rank_tol):
     """Nullspace basis ``Z`` of ``AN`` (see :func:`solver.nullspace.nullspace_basis`).
 
@@ -105,13 +118,9 @@ def nullspace_basis(AN, row_norms_in, rank_tol):
     empty = np.zeros((nr, nr))
     if m == 0 or nr == 0:
         return empty, 0
-    pn = row_norms(AN)
-    keep = np.nonzero(pn > rank_tol * np.maximum(row_norms_in, 1e-300) * 1e2)[0]
+    keep, scale, An = _normalised_rows(AN, row_norms_in, rank_tol)
     if keep.size == 0:
         return empty, 0
-    An = np.empty((keep.size, nr))
-    for i in range(keep.size):
-        An[i] = AN[keep[i]] / pn[keep[i]]
     qr, tau, perm, info = lapack.geqp3(An)
     rank = qr_rank(qr, min(keep.size, nr), rank_tol)
     if rank == 0:
@@ -127,3 +136,32 @@ def nullspace_basis(AN, row_norms_in, rank_tol):
         for j in range(nr - rank):
             Z[perm[rank + j], j] = 1.0
     return Z, rank
+
+
+@njit
+def solve_transposed(AN, row_norms_in, rank_tol, v):
+    """Least-squares multipliers ``mu`` of ``(A N)^T mu = v`` for the nullspace update
+    that :func:`nullspace_basis` made of ``AN = A N`` (see
+    :meth:`solver.nullspace.NullspaceStage.solve_transposed`), its factorisation made
+    again: the compiled core keeps the update's rows, not its factors.
+
+    Returns ``(rows, mu)``: the rows of ``AN`` factorised and their multipliers (rows
+    beyond the rank get zero).
+    """
+    m, nr = AN.shape
+    if m == 0 or nr == 0:
+        return np.zeros(0, np.int64), np.zeros(0)
+    keep, scale, An = _normalised_rows(AN, row_norms_in, rank_tol)
+    mu = np.zeros(keep.size)
+    if keep.size == 0:
+        return keep, mu
+    qr, tau, perm, info = lapack.geqp3(An)
+    r = qr_rank(qr, min(keep.size, nr), rank_tol)
+    if r:
+        # (A N P)^T = [R T]^T Q^T  ->  R1^T (Q^T mu)[:r] = (P^T v)[:r]
+        rhs = np.empty(r)
+        for i in range(r):
+            rhs[i] = v[perm[i]]
+        mu[:r] = upper_solve(np.ascontiguousarray(qr[:r, :r]), rhs, True)
+        mu, info = lapack.ormqr(qr, tau, mu, False)
+    return keep, mu / scale

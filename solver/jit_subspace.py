@@ -1,13 +1,13 @@
 """Compiled twin of :class:`solver.subspace.NullspaceSubspace` (variable elimination,
 paper eqs. (20), (22)): projection with noise zeroing, rule (28), implied rows, the
-nullspace update ``N <- N Z``."""
+nullspace update ``N <- N Z``, the multipliers of the active rows (recursion (A4))."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from .jit import njit
-from .jit_nullspace import nullspace_basis, row_norms
+from .jit_nullspace import nullspace_basis, row_norms, solve_transposed
 
 NOISE = 1e-11
 SPARSE_FRACTION = 0.25
@@ -121,9 +121,11 @@ def implied_row(P, c, own):
 
 @njit
 def add_active(N, rows, norms, dependency, has_dep, own, rank_tol):
-    """The updated ``N`` (or ``N`` itself) and its scale / column norms."""
+    """``(N_new, changed, implied)``: the updated ``N`` (or ``N`` itself, unchanged) and
+    the row left out as implied by the level's stationarity (-1: none)."""
     AN = np.empty((rows.shape[0], N.shape[1]))
     times_basis(rows, N, AN)
+    p = -1
     if has_dep:
         p = implied_row(AN, dependency, own)
         if p >= 0:
@@ -131,10 +133,33 @@ def add_active(N, rows, norms, dependency, has_dep, own, rank_tol):
             AN, norms = AN[keep], norms[keep]
     Z, rank = nullspace_basis(AN, norms, rank_tol)
     if rank == 0:
-        return N, False
+        return N, False, p
     NZ = np.empty((N.shape[0], Z.shape[1]))
     times_basis(N, Z, NZ)
-    return NZ, True
+    return NZ, True, p
+
+
+@njit
+def active_multipliers(y, stage_N, stage_rows, stage_norms, rank_tol):
+    """Multipliers of the active rows for the gradient share ``y`` (recursion (A4),
+    :meth:`solver.subspace.NullspaceSubspace.active_multipliers`), over the nullspace
+    updates kept as ``stage_N`` (``N`` before each), ``stage_rows`` (the rows it held,
+    the implied one left out) and their norms.
+
+    Returns ``(stage, rows, mu)`` per update, the last first: multipliers ``mu`` of the
+    update's rows ``rows`` (those it factorised).
+    """
+    out = []
+    for s in range(len(stage_N) - 1, -1, -1):
+        N, rows = stage_N[s], stage_rows[s]
+        AN = np.empty((rows.shape[0], N.shape[1]))
+        times_basis(rows, N, AN)
+        keep, mu = solve_transposed(AN, stage_norms[s], rank_tol,
+                                    np.ascontiguousarray(N.T) @ y)
+        for t in range(keep.size):
+            y = y - mu[t] * rows[keep[t]]
+        out.append((s, keep, mu))
+    return out
 
 
 @njit

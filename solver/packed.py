@@ -24,7 +24,7 @@ from . import core
 from .jit_packed import objectives_packed, trust_region_packed, warm_record
 from .level import Level
 from .options import Options
-from .result import LevelResult, Result
+from .result import LevelMultipliers, LevelResult, Result
 from .warm_start import WarmStart
 
 __all__ = ["PackedLevels", "PackedResult", "PackedWarmStart", "compiled_glue", "pack_levels",
@@ -220,13 +220,14 @@ class PackedResult(Result):
     access."""
 
     def __init__(self, packed: PackedLevels, fout: np.ndarray, iout: np.ndarray,
-                 elapsed: float, max_iter: int = 20) -> None:
+                 elapsed: float, max_iter: int = 20, multipliers: bool = False) -> None:
         L, n = len(packed), packed.n
         m, s, so, v, vo, its, capped = warm_record(iout, L)
         self.x = fout[:n]
         self.success = capped == 0
         self.status = "solved" if capped == 0 else "max_iter"
-        self.iterations, self.time, self.multipliers = its, elapsed, None
+        self.iterations, self.time = its, elapsed
+        self.multipliers = _multipliers(packed, fout) if multipliers else None
         self._packed, self._fout, self._iout, self._max_iter = packed, fout, iout, max_iter
         self.warm_start = PackedWarmStart((m, s, so, v, vo))
         if capped == 0:
@@ -278,6 +279,32 @@ class PackedResult(Result):
                 q += n
             out.append(lr)
         return out
+
+
+def _multipliers(packed: PackedLevels, fout: np.ndarray) -> list:
+    """The per-level :class:`~solver.result.LevelMultipliers` at the end of ``fout``
+    (layout: :mod:`solver.jit_nipm`); None for a skipped level."""
+    L, n = len(packed), packed.n
+    sizes = [(int(packed.eq_off[j + 1] - packed.eq_off[j]),
+              int(packed.in_off[j + 1] - packed.in_off[j]), n if packed.has_x[j] else 0)
+             for j in range(L)]
+    per_level = [sum(sz) for sz in sizes]
+    start = fout.size - L - sum(sum(per_level[:k]) for k in range(L))
+    flags, p = fout[start:start + L], start + L
+    out = []
+    for k in range(L):
+        if not flags[k]:
+            out.append(None)
+            continue
+        lm = LevelMultipliers(eq=[], inequality=[], bounds=[])
+        for j in range(k):
+            me, mi, mb = sizes[j]
+            lm.eq.append(fout[p:p + me].copy())
+            lm.inequality.append(fout[p + me:p + me + mi].copy())
+            lm.bounds.append(fout[p + me + mi:p + me + mi + mb].copy())
+            p += me + mi + mb
+        out.append(lm)
+    return out
 
 
 class PackedWarmStart(WarmStart):

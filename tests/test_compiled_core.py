@@ -246,3 +246,52 @@ def test_times_basis_is_the_product_and_the_twins_agree_bitwise():
         assert (out == P).all()
     M = rng.standard_normal((5, 4))
     assert (times_basis(M, np.eye(4)) == M).all()
+
+
+def test_multipliers_run_compiled_on_the_case_set():
+    """``Options(multipliers=True)`` runs compiled (the recursion (A4) over the nullspace
+    updates the compiled core keeps), cold and warm-started, with the numpy solver's
+    answer otherwise (every field of ``assert_same``) and multipliers that make every
+    level stationary: ``grad f_k = sum_{j<k} A_j^T mu_j`` to ``1e-7 (1 + |grad f_k|)``.
+    They are not compared with the numpy solver's: where dependent rows are active the
+    multipliers are not unique, and rounding picks one or another (13-21 of the 141
+    solves here); ``test_multipliers.py`` checks signs and complementarity against an
+    independent cascade."""
+    from solver import Options
+    from solver.level import validate_levels
+    from test_multipliers import objective_gradient
+    opts = Options(multipliers=True)
+    before = dict(core.FALLBACKS)
+    for name in CASES:
+        c = read_case(DATA / f"{name}.hlsp.txt")
+        levels, n = validate_levels(c.levels, c.n)
+        for method in ("auto", "nf", "ls"):
+            b = nipm.solve(c.levels, method, opts, n=c.n)
+            a = core.solve(c.levels, method, opts, n=c.n)
+            assert_same(a, b, f"{name} {method}", c.levels, c.n, method)
+            aw = core.solve(c.levels, method, opts, n=c.n, warm_start=b.warm_start)
+            bw = nipm.solve(c.levels, method, opts, n=c.n, warm_start=b.warm_start)
+            assert_same(aw, bw, f"{name} {method} warm", c.levels, c.n, method)
+            for res, what in ((a, "cold"), (aw, "warm")):
+                mults = res.multipliers
+                assert mults is not None and len(mults) == len(levels), what
+                for k, (lvl, lm, lr) in enumerate(zip(levels, mults, res.levels)):
+                    assert (lm is None) == (lr.method == "skipped"), (name, method, what, k)
+                    if lm is None:
+                        continue
+                    g = objective_gradient(lvl, res.x)
+                    rhs = np.zeros(n)
+                    for j in range(k):
+                        hj = levels[j]
+                        assert lm.eq[j].shape == (hj.n_eq,)
+                        assert lm.inequality[j].shape == (hj.n_in,)
+                        assert lm.bounds[j].shape == ((n,) if hj.x_lb is not None else (0,))
+                        if hj.A_eq is not None:
+                            rhs += hj.A_eq.T @ lm.eq[j]
+                        if hj.A_in is not None:
+                            rhs += hj.A_in.T @ lm.inequality[j]
+                        rhs += lm.bounds[j] if lm.bounds[j].size else 0.0
+                    gap = np.abs(g - rhs).max(initial=0.0)
+                    assert gap <= 1e-7 * (1.0 + np.abs(g).max(initial=0.0)), \
+                        f"{name} {method} {what}, level {k + 1}: stationarity {gap:.3g}"
+    assert all(core.FALLBACKS[k] == before[k] for k in core.FALLBACKS), core.FALLBACKS

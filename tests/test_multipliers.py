@@ -250,6 +250,31 @@ def test_full_kkt_on_cases(case, method):
     assert checked >= 1
 
 
+#: the case set but seven of its eight n = 74 problems (3-4 s each here, most of it the
+#: linear programs of the reference sets; test_compiled_core.py solves all of them)
+ALL_CASES = sorted(p.name[: -len(".hlsp.txt")] for p in DATA.glob("*.hlsp.txt")
+                   if "_n74_" not in p.name or p.name.startswith("c_mixnp_n74_p4_s1."))
+
+
+@pytest.mark.parametrize("case", ALL_CASES)
+def test_full_kkt_on_the_case_set_cold_and_warm(case):
+    """Every case, method auto, cold and warm-started from the cold solve's record: the
+    path a controller takes (the compiled core, multipliers included, when numba is
+    installed: no solve may go to the numpy solver)."""
+    from solver import core
+    c = read_case(DATA / f"{case}.hlsp.txt")
+    before = dict(core.FALLBACKS)
+    sets = reference_sets(case, c.levels, c.n)
+    cold = solve(c.levels, options=Options(multipliers=True), n=c.n)
+    warm = solve(c.levels, options=Options(multipliers=True), n=c.n,
+                 warm_start=cold.warm_start)
+    for res in (cold, warm):
+        assert res.success, res.message
+        check_kkt(c.levels, res, c.n, sets)
+    if core.compiled_path_enabled():
+        assert core.FALLBACKS == before, core.FALLBACKS
+
+
 @pytest.mark.parametrize("case, side", [("t_sign_lower", 1.0), ("t_sign_upper", -1.0)])
 def test_one_row_sign_cases_by_hand(case, side):
     """Level 1 ``x >= 1`` (``x <= -1``), level 2 ``x = 0``: ``x = side``, and the row's
