@@ -259,7 +259,7 @@ def test_multipliers_run_compiled_on_the_case_set():
     independent cascade."""
     from solver import Options
     from solver.level import validate_levels
-    from test_multipliers import objective_gradient
+    from test_multipliers import multiplier_sum, objective_gradient
     opts = Options(multipliers=True)
     before = dict(core.FALLBACKS)
     for name in CASES:
@@ -280,18 +280,7 @@ def test_multipliers_run_compiled_on_the_case_set():
                     if lm is None:
                         continue
                     g = objective_gradient(lvl, res.x)
-                    rhs = np.zeros(n)
-                    for j in range(k):
-                        hj = levels[j]
-                        assert lm.eq[j].shape == (hj.n_eq,)
-                        assert lm.inequality[j].shape == (hj.n_in,)
-                        assert lm.bounds[j].shape == ((n,) if hj.x_lb is not None else (0,))
-                        if hj.A_eq is not None:
-                            rhs += hj.A_eq.T @ lm.eq[j]
-                        if hj.A_in is not None:
-                            rhs += hj.A_in.T @ lm.inequality[j]
-                        rhs += lm.bounds[j] if lm.bounds[j].size else 0.0
-                    gap = np.abs(g - rhs).max(initial=0.0)
+                    gap = np.abs(g - multiplier_sum(levels, lm, k, n)).max(initial=0.0)
                     assert gap <= 1e-7 * (1.0 + np.abs(g).max(initial=0.0)), \
                         f"{name} {method} {what}, level {k + 1}: stationarity {gap:.3g}"
     assert all(core.FALLBACKS[k] == before[k] for k in core.FALLBACKS), core.FALLBACKS

@@ -158,6 +158,22 @@ class OptimalSets:
         return self._cache[key]
 
 
+def multiplier_sum(levels, mult, k: int, n: int) -> np.ndarray:
+    """``sum_{j<k} (A_eq_j^T eq[j] + A_in_j^T inequality[j] + bounds[j])`` of level ``k``'s
+    multipliers (validated levels), every block's shape checked."""
+    rhs = np.zeros(n)
+    for j in range(k):
+        hj = levels[j]
+        assert mult.eq[j].shape == (hj.n_eq,)
+        assert mult.inequality[j].shape == (hj.n_in,)
+        assert mult.bounds[j].shape == ((n,) if hj.x_lb is not None else (0,))
+        if hj.A_eq is not None:
+            rhs += hj.A_eq.T @ mult.eq[j]
+        for name, A, lo, up in _blocks(hj, n):
+            rhs += A.T @ getattr(mult, name)[j]
+    return rhs
+
+
 def check_kkt(levels, res, n, sets: OptimalSets, atol=1e-7):
     """Stationarity, signs and complementarity of every level's multipliers.
 
@@ -185,17 +201,10 @@ def check_kkt(levels, res, n, sets: OptimalSets, atol=1e-7):
         assert len(mult.eq) == len(mult.inequality) == len(mult.bounds) == k
         g = objective_gradient(lvl, x)
         scale = 1 + np.abs(g).max()
-        rhs = np.zeros(n)
+        rhs = multiplier_sum(levels, mult, k, n)
         for j in range(k):
-            hj = levels[j]
-            assert mult.eq[j].shape == (hj.n_eq,)
-            assert mult.inequality[j].shape == (hj.n_in,)
-            assert mult.bounds[j].shape == ((n,) if hj.x_lb is not None else (0,))
-            if hj.A_eq is not None:
-                rhs += hj.A_eq.T @ mult.eq[j]
-            for name, A, lo, up in _blocks(hj, n):
+            for name, A, lo, up in _blocks(levels[j], n):
                 mu = getattr(mult, name)[j]
-                rhs += A.T @ mu
                 v = A @ x
                 fixed = (lo == up) | violated(A, lo, up, A @ sets.x_ref)
                 for i in np.flatnonzero(~fixed):   # equalities and violated rows: any sign
