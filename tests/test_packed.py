@@ -15,7 +15,7 @@ import pytest
 
 import hlsp_model as hm
 import solver.packed as packed_mod
-from solver import Level, solve
+from solver import Level, Options, solve
 from solver.level_model import level_objectives_at, level_objectives_at_zero
 from solver.packed import PackedLevels, PackedResult, PackedWarmStart, pack_levels, solve_packed_levels
 from solver.sequential import Controller, TrustRegion, with_trust_region
@@ -150,6 +150,17 @@ def test_solve_packed_levels_gives_the_result_of_solve(glue, u):
         # the packed record warm-starts the next solve like the list one
         again = solve_packed_levels(pk, warm_start=ws)
         assert np.allclose(again.x, warm.x, rtol=0, atol=1e-12)
+        # with multipliers: those of solve on the lists, level by level and block by block
+        opts = Options(multipliers=True)
+        got = solve_packed_levels(pk, options=opts, warm_start=cold.warm_start).multipliers
+        want = solve(lists, n=prob.nx, options=opts, warm_start=cold.warm_start).multipliers
+        assert len(got) == len(want) == len(lists)
+        for a, b in zip(got, want):
+            assert (a is None) == (b is None)
+            for part in ("eq", "inequality", "bounds") if a is not None else ():
+                assert len(getattr(a, part)) == len(getattr(b, part))
+                for u_, v_ in zip(getattr(a, part), getattr(b, part)):
+                    assert u_.shape == v_.shape and np.allclose(u_, v_, rtol=1e-9, atol=1e-12)
     if glue == "compiled":   # the comparison is not all fallbacks
         assert compiled >= 1
 
