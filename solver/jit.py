@@ -87,10 +87,10 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 #: subfolder of ``NUMBA_CACHE_DIR`` holding this package's cache
 CACHE_SUBDIR = "hlsp-solver"
 #: seconds of compile per line of jitted code (docstrings not counted), for the one-line
-#: message's estimate: solver.lapack's wrappers, 118 lines, compile in 12-14 s on a loaded
-#: 2-core machine (numba 0.68; examples/bench_jit_lapack.py); the warm path of solver/core.py
-#: (about 1000 lines with the wrappers) in 85-100 s
-SECONDS_PER_LINE = 0.12
+#: message's estimate: the whole core (about 1900 lines with solver.lapack's wrappers)
+#: compiles in 145-170 s on a 2-core machine (numba 0.68, 2026-12-17, fresh cache); the
+#: wrappers alone (118 lines) in 12-14 s (examples/bench_jit_lapack.py)
+SECONDS_PER_LINE = 0.085
 #: fixed cost of numba's first compile in a process (its own initialisation), seconds
 FIRST_COMPILE_OVERHEAD_S = 1.0
 
