@@ -1,6 +1,6 @@
 """Benchmark: solver.lapack's compiled LAPACK wrappers, compile and cache costs, per-call time.
 
-Three measurements, one BLAS thread:
+Three measurements, one BLAS thread (four with ``--core``):
 
 1. **empty cache** (a subprocess with a new ``NUMBA_CACHE_DIR``): the import of
    ``solver.lapack`` and the first call of every wrapper, i.e. its compile;
@@ -13,9 +13,15 @@ Three measurements, one BLAS thread:
    Python, and our wrapper called from compiled code (a jitted loop: how the compiled core
    will call it), with the ratios to f2py.
 
+4. with ``--core``, **the whole numeric core** (about three minutes on 2 cores): a
+   subprocess with a new ``NUMBA_CACHE_DIR`` imports the solver and solves one case of
+   ``tests/data`` cold, i.e. compiles everything a solve runs; a second one with the same
+   folder does the same from the cache. Both times, the first-compile log line and its
+   estimate are printed.
+
 Prints the tables, writes JSON and a PNG (per-call times per size).
 
-    python examples/bench_jit_lapack.py [--sizes 7,38,74] [--json out/bench_jit_lapack.json]
+    python examples/bench_jit_lapack.py [--sizes 7,38,74] [--core] [--json out/bench_jit_lapack.json]
         [--out out] [--no-plot]
 
 Without numba (``pip install numba``) the wrappers run as plain Python through scipy: the
@@ -84,12 +90,30 @@ print(json.dumps({"import_s": t_import, "import_parts": t_parts, "first_call_s":
 """
 
 
-def run_probe(cache: Path) -> tuple[dict, str]:
+# a child process: import the solver, then one cold solve (the whole core compiled or loaded)
+CORE_PROBE = r"""
+import json, time
+t0 = time.perf_counter()
+from solver import solve
+from solver.io import read_case
+t_import = time.perf_counter() - t0
+case = read_case("tests/data/c_mixnp_n20_p4_s1.hlsp.txt")
+t1 = time.perf_counter()
+res = solve(case.levels, n=case.n)
+t_solve = time.perf_counter() - t1
+t2 = time.perf_counter()
+solve(case.levels, n=case.n)
+print(json.dumps({"import_s": t_import, "first_solve_s": t_solve,
+                  "second_solve_s": time.perf_counter() - t2, "success": bool(res.success)}))
+"""
+
+
+def run_probe(cache: Path, code: str = PROBE, timeout: float = 600) -> tuple[dict, str]:
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_DISABLE_JIT"}
     env.update(NUMBA_CACHE_DIR=str(cache), OPENBLAS_NUM_THREADS="1",
                PYTHONPATH=os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep))
-    proc = subprocess.run([sys.executable, "-c", PROBE], cwd=ROOT, env=env, capture_output=True,
-                          text=True, timeout=600)
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=timeout)
     if proc.returncode != 0:
         raise SystemExit(f"probe failed:\n{proc.stderr[-3000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1]), proc.stderr
@@ -239,6 +263,8 @@ def main(argv=None) -> None:
     ap.add_argument("--sizes", default="7,38,74", help="matrix sizes n (default 7,38,74)")
     ap.add_argument("--no-cold", action="store_true",
                     help="skip the empty-cache and warm-cache subprocesses")
+    ap.add_argument("--core", action="store_true",
+                    help="also the whole numeric core's first compile and cache load (minutes)")
     args = ap.parse_args(argv)
     sizes = [int(x) for x in args.sizes.split(",") if x.strip()]
     compiled = jit.JIT_ENABLED
@@ -269,6 +295,25 @@ def main(argv=None) -> None:
               f"warm run {warm['cache_misses']} compiled / {warm['cache_hits']} loaded")
         print(f"first-compile log line: {message!r}")
         if warm["cache_misses"] != 0 or warm["cache_hits"] != len(WRAPPERS):
+            print("the warm run recompiled: the cache does not work")
+            write_outputs(args, result, "bench_jit_lapack.png", plot, result)
+            raise SystemExit(1)
+
+    if compiled and args.core:
+        with tempfile.TemporaryDirectory() as tmp:
+            cold, cold_err = run_probe(Path(tmp), CORE_PROBE, timeout=1800)
+            warm, warm_err = run_probe(Path(tmp), CORE_PROBE, timeout=1800)
+        message = next((line for line in cold_err.splitlines()
+                        if "compiling the numeric core" in line), None)
+        result["core"] = {"empty_cache": cold, "warm_cache": warm,
+                          "first_compile_message": message}
+        print("\nthe whole numeric core in a new process (one cold solve of c_mixnp_n20_p4_s1)")
+        print(f"{'':18s} {'empty cache':>12s} {'warm cache':>11s}")
+        for key, label in (("import_s", "import"), ("first_solve_s", "first solve"),
+                           ("second_solve_s", "second solve")):
+            print(f"{label:18s} {cold[key]:12.2f} {warm[key]:11.3f}")
+        print(f"first-compile log line: {message!r}")
+        if any("compiling the numeric core" in line for line in warm_err.splitlines()):
             print("the warm run recompiled: the cache does not work")
             write_outputs(args, result, "bench_jit_lapack.png", plot, result)
             raise SystemExit(1)
