@@ -21,8 +21,8 @@ Three measurements, one BLAS thread (four with ``--core``):
 
 Prints the tables, writes JSON and a PNG (per-call times per size).
 
-    python examples/bench_jit_lapack.py [--sizes 7,38,74] [--core] [--json out/bench_jit_lapack.json]
-        [--out out] [--no-plot]
+    python examples/bench_jit_lapack.py [--sizes 7,38,74] [--core]
+        [--json out/bench_jit_lapack.json] [--out out] [--no-plot]
 
 Without numba (``pip install numba``) the wrappers run as plain Python through scipy: the
 script then measures only that and says so.

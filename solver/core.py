@@ -6,8 +6,8 @@ warm-started, with or without multipliers, runs as ONE compiled call
 (:func:`solver.jit_nipm.solve_packed_ipm`: standard form, the level loop, the interior
 point of each level (Mehrotra's predictor-corrector in the Newton form of rule (28), the
 refinement, the crossover at the cap, the retry), the warm-started refinement, virtual
-level, nullspace updates, inactive set, the result's residuals and multipliers). What it does not take
-goes to the numpy solver: snf and invalid arguments (``"cold"``), invalid
+level, nullspace updates, inactive set, the result's residuals and multipliers). What it
+does not take goes to the numpy solver: snf and invalid arguments (``"cold"``), invalid
 values (``"invalid"``: the numpy solver gives the message), and the rare solve where
 NNLS reaches its iteration cap (scipy raises there) or the normal equations do not
 factorise (``"nnls"``, ``"factorization"``). :data:`FALLBACKS` counts why. The compiled
