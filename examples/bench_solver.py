@@ -1,8 +1,9 @@
 """Benchmark NIPM-HLSP on the case set against the peers a user would pick instead.
 
-For every case: median solve time (one BLAS thread), Newton iterations (per
-level), right/wrong against the independent ``.exact.txt`` answer, and in the
-same run the peers when installed:
+For every case: median solve time (one BLAS thread), also with every level's
+multipliers (``Options(multipliers=True)``, auto), Newton iterations (per level),
+right/wrong against the independent ``.exact.txt`` answer, and in the same run the peers
+when installed:
 
 * a cascade of DAQP QPs through qpsolvers (``cascade``), on the original problem;
 * DAQP's hierarchical mode (``daqp-h``), which minimises row-normalised
@@ -34,10 +35,12 @@ sys.path.insert(0, str(HERE))
 import peers  # noqa: E402
 from common import (SOLVER_COLORS, daqp_label, legend_outside, parser,  # noqa: E402
                     pyplot, save, versions_line, write_outputs)
-from solver import single_blas_thread, solve  # noqa: E402
+from solver import Options, single_blas_thread, solve  # noqa: E402
 from solver.io import read_case, read_solution  # noqa: E402
 
 DATA = HERE.parent / "tests" / "data"
+#: the auto method with every level's Lagrange multipliers (the recursion (A4))
+WITH_MULTIPLIERS = Options(multipliers=True)
 
 
 def lex_error(f, f_ref):
@@ -106,6 +109,8 @@ def main(argv=None):
                     row["iterations"] = res.iterations
                     row["iterations_per_level"] = [lr.iterations for lr in res.levels]
                     row["cap_reached"] = any(lr.status == "max_iter" for lr in res.levels)
+            t, _ = median_time(lambda: solve(lv, options=WITH_MULTIPLIERS, n=n), args.repeat)
+            row["time_auto_multipliers_ms"] = 1e3 * t
             if have_cascade:
                 t, x = median_time(lambda: peers.daqp_cascade(lv, n), max(3, args.repeat // 3))
                 row["time_cascade_ms"] = 1e3 * t
@@ -137,10 +142,17 @@ def main(argv=None):
                   f"{row['iterations_per_level']}")
     wrong = {m: sum(r[f"wrong_level_{m}"] != 0 for r in rows) for m in ("auto", "nf", "ls", "snf")}
     print(f"\nwrong (first level off by > 1e-6 (1 + f)): {wrong} of {len(rows)}")
+    for size in sorted({r["n"] for r in rows if r["case"].startswith("c_")}):
+        rs = [r for r in rows if r["n"] == size and r["case"].startswith("c_")]
+        line = (f"c_* cases, n = {size} ({len(rs)}): NIPM auto median "
+                f"{np.median([r['time_auto_ms'] for r in rs]):.2f} ms")
+        if have_cascade:
+            line += (", median time ratio NIPM / cascade "
+                     f"{np.median([r['time_auto_ms'] / r['time_cascade_ms'] for r in rs]):.2f}")
+        slower = np.median([r["time_auto_multipliers_ms"] / r["time_auto_ms"] for r in rs])
+        line += f", with multipliers {slower:.2f} x that"
+        print(line)
     n74 = [r for r in rows if r["n"] == 74]
-    if n74 and have_cascade:
-        print("n = 74: median time ratio NIPM / cascade = "
-              f"{np.median([r['time_auto_ms'] / r['time_cascade_ms'] for r in n74]):.2f}")
     if n74:
         print("n = 74: NIPM auto median %.2f ms, max %.2f ms; C++ reference (recorded) median %.2f ms"
               % (np.median([r["time_auto_ms"] for r in n74]), max(r["time_auto_ms"] for r in n74),
