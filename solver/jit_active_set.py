@@ -1,8 +1,10 @@
 """Compiled twin of :mod:`solver.active_set`: the inactive set in preallocated arrays.
 
 State (one tuple, see :func:`new_inactive`): ``A (cap, n)``, ``b``, ``level``, ``src``,
-``idx``, ``side``, ``scale`` (first ``m`` rows valid) and ``slot (n, 2)``, the row holding
-the bound of (variable, side). Functions return the new row count ``m``.
+``idx``, ``side``, ``scale`` (first ``m`` rows valid), ``slot (n, 2)``, the row holding
+the bound of (variable, side), and every row's nonzero columns ``cols``, ``count`` (see
+:func:`solver.jit_subspace.sparsity`: found once when the row joins, not again at every
+level that projects it). Functions return the new row count ``m``.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .jit import njit
+from .jit_subspace import SPARSE_FRACTION, row_sparsity
 
 SRC_BOUND = 2
 
@@ -19,12 +22,14 @@ def new_inactive(n, capacity):
     cap = max(capacity, 1)
     return (np.empty((cap, n)), np.zeros(cap), np.zeros(cap, np.int64), np.zeros(cap, np.int64),
             np.zeros(cap, np.int64), np.zeros(cap, np.int64), np.zeros(cap),
-            np.full((n, 2), -1, np.int64))
+            np.full((n, 2), -1, np.int64),
+            np.empty((cap, max(int(SPARSE_FRACTION * n), 1)), np.int64),
+            np.zeros(cap, np.int64))
 
 
 @njit
 def _index_bounds(st, m):
-    A, b, level, src, idx, side, scale, slot = st
+    A, b, level, src, idx, side, scale, slot, cols, count = st
     slot[:, :] = -1
     for i in range(m):
         if src[i] == SRC_BOUND:
@@ -34,13 +39,14 @@ def _index_bounds(st, m):
 @njit
 def remove(st, m, mask):
     """Drop rows ``i < m`` with ``mask[i]``; returns the new ``m``."""
-    A, b, level, src, idx, side, scale, slot = st
+    A, b, level, src, idx, side, scale, slot, cols, count = st
     j = 0
     for i in range(m):
         if not mask[i]:
             if j != i:
                 A[j] = A[i]; b[j] = b[i]; level[j] = level[i]; src[j] = src[i]
                 idx[j] = idx[i]; side[j] = side[i]; scale[j] = scale[i]
+                cols[j] = cols[i]; count[j] = count[i]
             j += 1
     _index_bounds(st, j)
     return j
@@ -49,7 +55,7 @@ def remove(st, m, mask):
 @njit
 def add(st, m, lev, G, g, gsrc, gidx, gside, norms, sel):
     """Add rows ``sel`` of ``G`` (satisfied rows of level ``lev``); bounds merge."""
-    A, b, level, src, idx, side, scale, slot = st
+    A, b, level, src, idx, side, scale, slot, cols, count = st
     start = m
     for t in range(sel.size):
         i = sel[t]
@@ -63,6 +69,7 @@ def add(st, m, lev, G, g, gsrc, gidx, gside, norms, sel):
                     level[s] = lev
                 continue
         A[m] = G[i] / norms[i]
+        count[m] = row_sparsity(A[m], int(SPARSE_FRACTION * A.shape[1]), cols[m])
         b[m] = g[i] / norms[i]
         level[m] = lev; src[m] = gsrc[i]; idx[m] = gidx[i]; side[m] = gside[i]
         scale[m] = norms[i]

@@ -29,7 +29,8 @@ from .jit_active_set import add, new_inactive, remove
 from .jit_ipm import OPT_MULT, OPT_POLISH, OPT_RANK_TOL, OPT_XI, retry_level
 from .jit_polish import gather_rows
 from .jit_standard_form import SRC_BOUND, SRC_EQ, SRC_IN, standardize_packed
-from .jit_subspace import active_multipliers, add_active, choose_method, project, scale_of
+from .jit_subspace import (active_multipliers, add_active, choose_method, project,
+                           project_with, scale_of)
 from .jit_warm_start import member, row_keys
 
 HOLD_TOL = 1e-12
@@ -97,6 +98,7 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
     n_cols = np.ones(n)
     st = new_inactive(n, cap)
     inA, inb, inlev, insrc, inidx, inside = st[0], st[1], st[2], st[3], st[4], st[5]
+    incols, incount = st[8], st[9]     # the inactive rows' nonzero columns
     mh = 0
     last_with_rows = -1
     for k in range(L):
@@ -160,7 +162,8 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
                     live = 0
                     if mh:
                         P = np.empty((mh, nr))
-                        project(inA[:mh], np.ones(mh), N, n_scale, n_cols, P)
+                        project_with(inA[:mh], incols, incount, np.ones(mh), N, n_scale,
+                                     n_cols, P)
                         for i in range(mh):
                             if np.any(P[i] != 0.0):
                                 live += 1
@@ -176,7 +179,7 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
                 continue
         # project the inactive rows, drop those the active set fixes
         A_h = np.empty((mh, nr))
-        project(inA[:mh], np.ones(mh), N, n_scale, n_cols, A_h)
+        project_with(inA[:mh], incols, incount, np.ones(mh), N, n_scale, n_cols, A_h)
         frozen = np.zeros(mh, np.bool_)
         for i in range(mh):
             frozen[i] = not np.any(A_h[i] != 0.0)

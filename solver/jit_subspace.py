@@ -26,27 +26,52 @@ def times_basis(M, N, out):
     operations): rows with at most ``SPARSE_FRACTION n`` entries add scaled rows of ``N``,
     a square ``N`` is the identity, the rest is one matrix product."""
     m, n = M.shape
-    r = N.shape[1]
     if m == 0:
         return
-    if n == r:
+    if n == N.shape[1]:
         out[:, :] = M
         return
+    cols, count = sparsity(M)
+    times_basis_with(M, cols, count, N, out)
+
+
+@njit
+def sparsity(M):
+    """The rows' entries for :func:`times_basis_with`: ``(cols, count)``, row ``i``'s
+    nonzero columns ``cols[i, :count[i]]`` in increasing order when it has at most
+    ``SPARSE_FRACTION n`` of them, else ``count[i] = -1`` (a dense row)."""
+    m, n = M.shape
     limit = int(SPARSE_FRACTION * n)
-    cols = np.empty((m, max(limit, 1)), np.int64)   # a sparse row's entries' columns
-    count = np.empty(m, np.int64)                   # their number, -1: a dense row
+    cols = np.empty((m, max(limit, 1)), np.int64)
+    count = np.empty(m, np.int64)
+    for i in range(m):
+        count[i] = row_sparsity(M[i], limit, cols[i])
+    return cols, count
+
+
+@njit
+def row_sparsity(row, limit, cols):
+    """Row ``row``'s nonzero columns into ``cols``, in increasing order; returns their
+    number, or -1 when there are more than ``limit``."""
+    k = 0
+    for j in range(row.size):
+        if row[j] != 0.0:
+            if k == limit:
+                return -1
+            cols[k] = j
+            k += 1
+    return k
+
+
+@njit
+def times_basis_with(M, cols, count, N, out):
+    """:func:`times_basis` with the rows' entries known (:func:`sparsity`): the inactive
+    set keeps them with its rows, which every level projects again. ``N`` not square."""
+    m, n = M.shape
+    r = N.shape[1]
     n_sparse = 0
     for i in range(m):
-        k = 0
-        for j in range(n):
-            if M[i, j] != 0.0:
-                if k == limit:
-                    k = -1
-                    break
-                cols[i, k] = j
-                k += 1
-        count[i] = k
-        if k >= 0:
+        if count[i] >= 0:
             n_sparse += 1
     if n_sparse == 0:
         out[:, :] = np.ascontiguousarray(M) @ N
@@ -85,6 +110,25 @@ def project(M, norms, N, n_scale, n_cols, out):
     if M.shape[0] == 0:
         return
     times_basis(M, N, out)
+    zero_noise(out, norms, N, n_scale, n_cols)
+
+
+@njit
+def project_with(M, cols, count, norms, N, n_scale, n_cols, out):
+    """:func:`project` of rows whose entries are known (:func:`sparsity`)."""
+    if M.shape[0] == 0:
+        return
+    if N.shape[0] == N.shape[1]:
+        out[:, :] = M
+    else:
+        times_basis_with(M, cols, count, N, out)
+    zero_noise(out, norms, N, n_scale, n_cols)
+
+
+@njit
+def zero_noise(out, norms, N, n_scale, n_cols):
+    """Rows and columns of the projection ``out`` at rounding noise set to zero (see
+    :meth:`solver.subspace.NullspaceSubspace.project`)."""
     if out.shape[1] and N.shape[1] < N.shape[0]:
         nmax = 0.0
         for i in range(norms.size):

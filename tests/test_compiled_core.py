@@ -244,8 +244,42 @@ def test_times_basis_is_the_product_and_the_twins_agree_bitwise():
         out = np.full((m, r), np.nan)
         jit_subspace.times_basis(M, N, out)
         assert (out == P).all()
+        if r < n:   # the entries found beforehand (the inactive set keeps them)
+            cols, count = jit_subspace.sparsity(M)
+            out[:] = np.nan
+            jit_subspace.times_basis_with(M, cols, count, N, out)
+            assert (out == P).all()
     M = rng.standard_normal((5, 4))
     assert (times_basis(M, np.eye(4)) == M).all()
+
+
+def test_the_inactive_set_keeps_its_rows_entries():
+    """The compiled inactive set's stored nonzero columns of every row are those a fresh
+    scan finds, after rows join (bounds merging), leave and join again."""
+    from solver import jit_active_set as jas
+    from solver import jit_subspace
+    rng = np.random.default_rng(3)
+    n = 24
+    st = jas.new_inactive(n, 200)
+    m = 0
+    for level in range(6):
+        k = int(rng.integers(1, 25))
+        G = rng.standard_normal((k, n)) * (rng.random((k, n)) < rng.random())
+        src = rng.integers(0, 3, k)
+        bound = src == 2
+        G[bound] = 0.0
+        idx = rng.integers(0, n, k)
+        G[bound, idx[bound]] = 1.0
+        side = np.where(rng.random(k) < 0.5, 1, -1)
+        norms = np.sqrt((G * G).sum(axis=1))
+        m = jas.add(st, m, level, G, rng.standard_normal(k), src, idx, side, norms,
+                    np.arange(k))
+        if m:
+            m = jas.remove(st, m, rng.random(m) < 0.3)
+        cols, count = jit_subspace.sparsity(st[0][:m])
+        assert (st[9][:m] == count).all()
+        for i in range(m):
+            assert (st[8][i, :max(count[i], 0)] == cols[i, :max(count[i], 0)]).all()
 
 
 def test_multipliers_run_compiled_on_the_case_set():
