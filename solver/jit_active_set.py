@@ -57,6 +57,7 @@ def add(st, m, lev, G, g, gsrc, gidx, gside, norms, sel):
     """Add rows ``sel`` of ``G`` (satisfied rows of level ``lev``); bounds merge."""
     A, b, level, src, idx, side, scale, slot, cols, count = st
     start = m
+    limit = int(SPARSE_FRACTION * A.shape[1])   # entries of a row kept as sparse
     for t in range(sel.size):
         i = sel[t]
         if not norms[i] > 0.0:
@@ -69,7 +70,7 @@ def add(st, m, lev, G, g, gsrc, gidx, gside, norms, sel):
                     level[s] = lev
                 continue
         A[m] = G[i] / norms[i]
-        count[m] = row_sparsity(A[m], int(SPARSE_FRACTION * A.shape[1]), cols[m])
+        count[m] = row_sparsity(A[m], limit, cols[m])
         b[m] = g[i] / norms[i]
         level[m] = lev; src[m] = gsrc[i]; idx[m] = gidx[i]; side[m] = gside[i]
         scale[m] = norms[i]

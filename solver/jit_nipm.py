@@ -97,7 +97,7 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
     n_scale = 1.0
     n_cols = np.ones(n)
     st = new_inactive(n, cap)
-    inA, inb, inlev, insrc, inidx, inside = st[0], st[1], st[2], st[3], st[4], st[5]
+    inA, inb, inlev, insrc, inidx, inside, inscale = st[0], st[1], st[2], st[3], st[4], st[5], st[6]
     incols, incount = st[8], st[9]     # the inactive rows' nonzero columns
     mh = 0
     last_with_rows = -1
@@ -116,7 +116,6 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
         cum[j + 1] = (cum[j] + eq_off[j + 1] - eq_off[j] + in_off[j + 1] - in_off[j]
                       + (n if has_x[j] else 0))
     mout = np.zeros(L + int(cum[:L].sum()) if want_mult else 0)
-    m_at = L
     # the nullspace updates kept for the multipliers; each list is typed by a first
     # element, then emptied (numba cannot type an empty list passed on before it grows)
     stage_N, stage_rows, stage_norms, stage_owner = [N], [N], [kkt], [N]
@@ -138,8 +137,6 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
         eik = e_idx[e_off[k]:e_off[k + 1]]
         me, mi = Ek.shape[0], Gk.shape[0]
         nr = N.shape[1]
-        if want_mult and k:
-            m_at += cum[k - 1]
         if nr == 0 or (me == 0 and mi == 0):
             iout[p:p + 5] = (0, -1, nr, 0, 0)
             p += ni
@@ -228,8 +225,9 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
             for i in range(mh):
                 y -= lam_h[i] * inA[i]
             mout[k] = 1.0
+            at = L + cum[:k].sum()   # after the flags and the levels above's vectors
             level_multipliers(y, st, mh, lam_h, stage_N, stage_rows, stage_norms,
-                              stage_owner, eq_off, in_off, cum, mout[m_at:m_at + cum[k]],
+                              stage_owner, eq_off, in_off, cum, mout[at:at + cum[k]],
                               rank_tol)
         act_h = (w_h < xi) & (lam_h > xi)
         viol = (w_g < xi * row_scale[:mi]) & (lam_g > xi * row_scale[:mi])
@@ -254,7 +252,7 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
         if want_mult:
             for t in range(ah.size):
                 i = ah[t]
-                _origin(owner[t], inlev[i], insrc[i], inidx[i], inside[i] / st[6][i])
+                _origin(owner[t], inlev[i], insrc[i], inidx[i], inside[i] / inscale[i])
             for i in range(me):
                 _origin(owner[ah.size + i], k, esk[i], eik[i], 1.0)
             for t in range(vi.size):
