@@ -69,7 +69,8 @@ def add(st, m, lev, G, g, gsrc, gidx, gside, norms, sel):
                     b[s] = g[i]
                     level[s] = lev
                 continue
-        A[m] = G[i] / norms[i]
+        for j in range(A.shape[1]):
+            A[m, j] = G[i, j] / norms[i]
         count[m] = row_sparsity(A[m], limit, cols[m])
         b[m] = g[i] / norms[i]
         level[m] = lev; src[m] = gsrc[i]; idx[m] = gidx[i]; side[m] = gside[i]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .jit import njit
+from .blas import mv
 from .jit_newton_system import LS, NF, begin, factor, solve
 from .jit_polish import crossover_level, guessed_active_set, polish_level
 
@@ -50,7 +51,7 @@ def _keep_hard_rows(z, A, r0, ne):
     mi = A.shape[0]
     if ne >= mi:
         return z, False
-    r = A[ne:] @ z + r0[ne:]
+    r = mv(A[ne:], z) + r0[ne:]
     worst = np.inf
     bad = False
     for j in range(mi - ne):
@@ -73,6 +74,19 @@ def _all_finite(a):
 
 
 @njit
+def _scaled_max(a, s):
+    """``(a * s).max()`` (NaN if any product is NaN, as numpy)."""
+    m = -np.inf
+    for i in range(a.size):
+        v = a[i] * s[i]
+        if np.isnan(v):
+            return v
+        if v > m:
+            m = v
+    return m
+
+
+@njit
 def _amax(a):
     m = 0.0
     for v in a:
@@ -81,13 +95,13 @@ def _amax(a):
 
 
 @njit
-def _direction(form, E, A, At, Et, fac, r_eq, lam, gamma, base, Kp, denom, dw, dlam):
+def _direction(form, E, A, At, Et, fac, r_eq, lam, gamma, base, Kp, denom, dw, dlam, q):
     """The Newton direction for the complementarity right-hand side ``base``: ``dz``, ``t``;
-    ``dw``, ``dlam`` in place (ipm.solve_level's ``direction``)."""
-    q = base / denom
-    q -= lam
+    ``dw``, ``dlam`` in place (ipm.solve_level's ``direction``; ``q`` a work array)."""
+    for i in range(lam.size):
+        q[i] = base[i] / denom[i] - lam[i]
     dz = solve(form, E, A, At, Et, fac, r_eq, q)
-    t = A @ dz
+    t = mv(A, dz)
     mi = lam.size
     for i in range(mi):
         dlam[i] = -(base[i] + lam[i] * t[i]) / denom[i]
@@ -100,8 +114,8 @@ def _direction(form, E, A, At, Et, fac, r_eq, lam, gamma, base, Kp, denom, dw, d
 def _kkt_test(E, A, At, Et, r_eq, r, w, lam, gamma, compn, tol, tol_c):
     nr = A.shape[1]
     me = E.shape[0]
-    g_eq = Et @ r_eq if me else np.zeros(nr)
-    g_in = At @ lam if A.shape[0] else np.zeros(nr)
+    g_eq = mv(Et, r_eq) if me else np.zeros(nr)
+    g_in = mv(At, lam) if A.shape[0] else np.zeros(nr)
     Kx = g_eq - g_in
     stat = _amax(Kx)
     stat_scale = 1.0 + max(_amax(g_eq), _amax(g_in))
@@ -181,11 +195,21 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
     At = A.T          # (Fortran order: the product kernels numpy's ``A.T @ v`` takes)
     Et = E.T
     fac = (np.zeros((0, 0)), np.zeros(0), np.zeros(0), np.zeros(0, np.int64), 0, 0)
-    comp = lam * w
+    # work arrays of the iterations (elementwise steps written as loops: no temporaries)
+    comp = np.empty(mi)
+    Kp = np.empty(mi)
+    denom = np.empty(mi)
+    d = np.empty(mi)
+    base = np.empty(mi)
+    q = np.empty(mi)
+    comp_aff = np.empty(mi)
+    tau = np.empty(mi)
+    Ec = np.ascontiguousarray(E)
     compn = 0.0
     for it in range(max_iter + 1):
-        comp = lam * w
-        compn = (comp * inv_s2).max() if mi else 0.0
+        for i in range(mi):
+            comp[i] = lam[i] * w[i]
+        compn = _scaled_max(comp, inv_s2) if mi else 0.0
         if compn <= tol_c:
             kkt, converged = _kkt_test(E, A, At, Et, r_eq, r, w, lam, gamma, compn, tol, tol_c)
             if converged:
@@ -231,38 +255,41 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
             break
         if it == 0 and ne < mi:
             # Mehrotra's start of the hard rows (see solver.ipm.solve_level)
-            Kp = r - w + gamma * lam
-            denom = w + gamma * lam
-            d0 = lam / denom
-            fac = factor(form, E, A, EtE, d0, reg, rank_tol)
+            for i in range(mi):
+                lg = gamma[i] * lam[i]
+                Kp[i] = r[i] - w[i] + lg
+                denom[i] = w[i] + lg
+                d[i] = lam[i] / denom[i]
+                base[i] = lam[i] * (Kp[i] + w[i])
+            fac = factor(form, E, A, EtE, d, reg, rank_tol)
             if fac[5] != 0:
                 return -2, z, r_eq, r, w.copy(), lam.copy(), iterations, kkt, False, form
-            _direction(form, E, A, At, Et, fac, r_eq, lam, gamma, lam * (Kp + w), Kp, denom,
-                       dw, dlam)
+            _direction(form, E, A, At, Et, fac, r_eq, lam, gamma, base, Kp, denom, dw, dlam, q)
             if _all_finite(dw) and _all_finite(dlam):
                 for i in range(ne, mi):
                     w[i] = max(delta[i], abs(w[i] + dw[i]))
                     lam[i] = max(delta[i], abs(lam[i] + dlam[i]))
-                comp = lam * w
+                for i in range(mi):
+                    comp[i] = lam[i] * w[i]
         iterations += 1
-        Kp = r - w
-        lamg = gamma * lam
-        Kp += lamg
-        denom = w + lamg
-        d = lam / denom
+        for i in range(mi):
+            lg = gamma[i] * lam[i]
+            Kp[i] = r[i] - w[i] + lg
+            denom[i] = w[i] + lg
+            d[i] = lam[i] / denom[i]
         if not _all_finite(d):
             break
         fac = factor(form, E, A, EtE, d, reg, rank_tol)
         if fac[5] != 0:
             return -2, z, r_eq, r, w.copy(), lam.copy(), iterations, kkt, False, form
-        base = lam * Kp
-        base += comp
-        dz, t = _direction(form, E, A, At, Et, fac, r_eq, lam, gamma, base, Kp, denom, dw, dlam)
+        for i in range(mi):
+            base[i] = lam[i] * Kp[i] + comp[i]
+        dz, t = _direction(form, E, A, At, Et, fac, r_eq, lam, gamma, base, Kp, denom, dw, dlam,
+                           q)
         if mi:
             a_aff = min(1.0, _max_step(wl, dwl))
-            wl_aff = wl + a_aff * dwl
-            comp_aff = wl_aff[:mi] * wl_aff[mi:]
-            tau = np.empty(mi)
+            for i in range(mi):
+                comp_aff[i] = (wl[i] + a_aff * dwl[i]) * (wl[mi + i] + a_aff * dwl[mi + i])
             for g in range(2):
                 lo = 0 if g == 0 else ne
                 hi = ne if g == 0 else mi
@@ -271,19 +298,25 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
                 mu = comp[lo:hi].sum()
                 sigma = min((comp_aff[lo:hi].sum() / mu) ** 3, 1.0) if mu > 0 else 0.0
                 tau[lo:hi] = sigma * mu / (hi - lo)
-            base += dlam * dw
-            base -= tau
-            dz, t = _direction(form, E, A, At, Et, fac, r_eq, lam, gamma, base, Kp, denom, dw, dlam)
+            for i in range(mi):
+                base[i] = base[i] + dlam[i] * dw[i] - tau[i]
+            dz, t = _direction(form, E, A, At, Et, fac, r_eq, lam, gamma, base, Kp, denom, dw,
+                               dlam, q)
             alpha = min(1.0, ftb * _max_step(wl, dwl))
         else:
             alpha = 1.0
         if not (np.isfinite(alpha) and _all_finite(dz) and _all_finite(dwl)):
             break
-        z += alpha * dz
+        for i in range(nr):
+            z[i] += alpha * dz[i]
         if me:
-            r_eq += alpha * (np.ascontiguousarray(E) @ dz)
-        r += alpha * t
-        wl += alpha * dwl
+            Edz = mv(Ec, dz)
+            for i in range(me):
+                r_eq[i] += alpha * Edz[i]
+        for i in range(mi):
+            r[i] += alpha * t[i]
+        for i in range(2 * mi):
+            wl[i] += alpha * dwl[i]
     if mi == 0 and me and iterations and form != LS:
         # iterative refinement of an equality-only level (see solver.ipm.solve_level)
         for _ in range(2):

@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from .jit import njit
+from .blas import mv
 from .jit_nullspace import qr_rank
 from . import lapack
 
@@ -111,9 +112,9 @@ def solve(form, E, A, At, Et, fac, r_eq, q):
     if form == NF:
         rhs = np.zeros(nr)
         if mi:
-            rhs += At @ q
+            rhs += mv(At, q)
         if r_eq.size:
-            rhs += Et @ r_eq
+            rhs += mv(Et, r_eq)
         y = rhs * v
         lapack.potrs_upper(F, y)
         return -(y * v)

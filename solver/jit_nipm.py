@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from .jit import njit
+from .blas import mv
 from .jit_active_set import add, new_inactive, remove
 from .jit_ipm import OPT_MULT, OPT_POLISH, OPT_RANK_TOL, OPT_XI, retry_level
 from .jit_polish import gather_rows
@@ -36,7 +37,7 @@ from .jit_warm_start import member, row_keys
 HOLD_TOL = 1e-12
 
 
-@njit
+@njit(inline="always")   # 5 calls a level: see solver.jit, "What the first compile costs"
 def _put(iout, p, arr):
     iout[p] = arr.size
     iout[p + 1:p + 1 + arr.size] = arr
@@ -44,13 +45,59 @@ def _put(iout, p, arr):
 
 
 @njit
+def _sorted_unique(a, n):
+    """``np.unique(a[:n])`` in place (``a`` int64, sorted only when it holds two or more)."""
+    if n < 2:
+        return a[:n]
+    b = np.sort(a[:n])
+    k = 1
+    for i in range(1, n):
+        if b[i] != b[k - 1]:
+            b[k] = b[i]
+            k += 1
+    return b[:k]
+
+
+@njit
 def _active_lists(e_src, e_idx, g_src, g_idx, ag, n_e):
     """active_eq, active_in, active_bounds of a level (see nipm._make_result)."""
-    eq = e_idx[:n_e][e_src[:n_e] == SRC_EQ]
-    ins = np.concatenate((e_idx[:n_e][e_src[:n_e] == SRC_IN], g_idx[ag][g_src[ag] == SRC_IN]))
-    bnd = np.concatenate((e_idx[:n_e][e_src[:n_e] == SRC_BOUND],
-                          g_idx[ag][g_src[ag] == SRC_BOUND]))
-    return eq, np.unique(ins), np.unique(bnd)
+    eq = np.empty(n_e, np.int64)
+    ins = np.empty(n_e + ag.size, np.int64)
+    bnd = np.empty(n_e + ag.size, np.int64)
+    a = b = c = 0
+    for i in range(n_e):
+        if e_src[i] == SRC_EQ:
+            eq[a] = e_idx[i]
+            a += 1
+        elif e_src[i] == SRC_IN:
+            ins[b] = e_idx[i]
+            b += 1
+        elif e_src[i] == SRC_BOUND:
+            bnd[c] = e_idx[i]
+            c += 1
+    for t in range(ag.size):
+        i = ag[t]
+        if g_src[i] == SRC_IN:
+            ins[b] = g_idx[i]
+            b += 1
+        elif g_src[i] == SRC_BOUND:
+            bnd[c] = g_idx[i]
+            c += 1
+    return eq[:a], _sorted_unique(ins, b), _sorted_unique(bnd, c)
+
+
+@njit
+def _sorted_where(keys, mask):
+    """``np.sort(keys[mask])``."""
+    out = np.empty(keys.size, np.int64)
+    k = 0
+    for i in range(keys.size):
+        if mask[i]:
+            out[k] = keys[i]
+            k += 1
+    if k > 1:
+        return np.sort(out[:k])
+    return out[:k]
 
 
 @njit
@@ -97,6 +144,7 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
     n_scale = 1.0
     n_cols = np.ones(n)
     st = new_inactive(n, cap)
+    ones = np.ones(cap)
     inA, inb, inlev, insrc, inidx, inside, inscale = st[0], st[1], st[2], st[3], st[4], st[5], st[6]
     incols, incount = st[8], st[9]     # the inactive rows' nonzero columns
     mh = 0
@@ -148,7 +196,7 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
             continue
         if me == 0 and not want_mult:
             hold = True
-            vals = Gk @ x - gk
+            vals = mv(Gk, x) - gk
             for i in range(mi):
                 if not vals[i] >= -HOLD_TOL * (gnk[i] + abs(gk[i])):
                     hold = False
@@ -159,11 +207,13 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
                     live = 0
                     if mh:
                         P = np.empty((mh, nr))
-                        project_with(inA[:mh], incols, incount, np.ones(mh), N, n_scale,
+                        project_with(inA[:mh], incols, incount, ones[:mh], N, n_scale,
                                      n_cols, P)
                         for i in range(mh):
-                            if np.any(P[i] != 0.0):
-                                live += 1
+                            for j in range(nr):
+                                if P[i, j] != 0.0:
+                                    live += 1
+                                    break
                     form = choose_method(nr, live, 0, mi)
                 else:
                     form = method_code - 1
@@ -176,23 +226,27 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
                 continue
         # project the inactive rows, drop those the active set fixes
         A_h = np.empty((mh, nr))
-        project_with(inA[:mh], incols, incount, np.ones(mh), N, n_scale, n_cols, A_h)
+        project_with(inA[:mh], incols, incount, ones[:mh], N, n_scale, n_cols, A_h)
         frozen = np.zeros(mh, np.bool_)
         for i in range(mh):
-            frozen[i] = not np.any(A_h[i] != 0.0)
+            frozen[i] = True
+            for j in range(nr):
+                if A_h[i, j] != 0.0:
+                    frozen[i] = False
+                    break
         if frozen.any():
             mh = remove(st, mh, frozen)
             A_h = gather_rows(A_h, np.nonzero(~frozen)[0])
         A_g = np.empty((mi, nr))
         project(Gk, gnk, N, n_scale, n_cols, A_g)
         A = np.vstack((A_g, A_h))
-        r0 = np.concatenate((Gk @ x - gk, inA[:mh] @ x - inb[:mh]))
-        row_scale = np.concatenate((np.where(gnk > 0, gnk, 1.0), np.ones(mh)))
+        r0 = np.concatenate((mv(Gk, x) - gk, mv(inA[:mh], x) - inb[:mh]))
+        row_scale = np.concatenate((np.where(gnk > 0, gnk, 1.0), ones[:mh]))
         own_keys = row_keys(np.full(mi, k, np.int64), gsk, gik, gdk)
         hard_keys = row_keys(inlev[:mh], insrc[:mh], inidx[:mh], inside[:mh])
         E_level = np.empty((me, nr))
         project(Ek, enk, N, n_scale, n_cols, E_level)
-        e_level = Ek @ x - ek
+        e_level = mv(Ek, x) - ek
         mt = mi + mh
         # the Newton form, rule (28) on the rows left after the frozen ones
         form = choose_method(nr, mh, me, mi) if method_code == 0 else method_code - 1
@@ -211,7 +265,7 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
         if used >= 0:
             form = used
         kkt[k] = kk
-        x = x + N @ z
+        x = x + mv(N, z)
         w_g, lam_g = w[:mi], lam[:mi]
         w_h, lam_h = w[mi:], lam[mi:]
         if want_mult:
@@ -238,8 +292,8 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
         p = _put(iout, p, eq_l)
         p = _put(iout, p, in_l)
         p = _put(iout, p, bnd_l)
-        p = _put(iout, p, np.sort(hard_keys[w_h < 1e-2 * lam_h]))
-        p = _put(iout, p, np.sort(own_keys[lam_g > w_g]))
+        p = _put(iout, p, _sorted_where(hard_keys, w_h < 1e-2 * lam_h))
+        p = _put(iout, p, _sorted_where(own_keys, lam_g > w_g))
         if k >= last_with_rows:
             continue
         rows = np.vstack((np.ascontiguousarray(Ek), gather_rows(Gk, vi)))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .jit import njit
+from .blas import mv
 from . import lapack
 from .jit_nullspace import (lstsq_min_norm, lstsq_min_norm_at_scale, qr_rank, row_norms,
                             upper_solve, widest_column)
@@ -153,11 +154,11 @@ def _rounding(E, r_eq0, AV, r0V, z):
     out = 0.0
     if E.shape[0]:
         aM = np.abs(E)
-        v = np.ascontiguousarray(aM.T) @ (aM @ az + np.abs(r_eq0))
+        v = mv(np.ascontiguousarray(aM.T), mv(aM, az) + np.abs(r_eq0))
         out = max(out, v.max() if v.size else 0.0)
     if AV.shape[0]:
         aM = np.abs(AV)
-        v = np.ascontiguousarray(aM.T) @ (aM @ az + np.abs(r0V))
+        v = mv(np.ascontiguousarray(aM.T), mv(aM, az) + np.abs(r0V))
         out = max(out, v.max() if v.size else 0.0)
     return STAT_ROUNDING * out
 
@@ -167,7 +168,7 @@ def _far_from_start(A, r0, z):
     """:func:`solver.polish._far_from_start`."""
     if A.shape[0] == 0:
         return False
-    v = np.abs(A) @ np.abs(z)
+    v = mv(np.abs(A), np.abs(z))
     return v.max() > FAR_FROM_START * (1.0 + np.abs(r0).max())
 
 
@@ -201,8 +202,8 @@ def _toward_start(E, r_eq0, A, r0, z, V, S, sat, viol, rank_tol):
         d = z_near - z_cur
         if not np.all(np.isfinite(d)):
             return False, z
-        r = A @ z_cur + r0
-        sd = A @ d
+        r = mv(A, z_cur) + r0
+        sd = mv(A, d)
         block = np.nonzero(free & ~hold & (sd < 0.0))[0]
         t = 1.0
         tb = np.zeros(block.size)
@@ -240,7 +241,7 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
     feas_tol = 1e-9 * (row_scale + np.abs(r0))
     neg_tol = -feas_tol
     z_cur = z0.copy()
-    r_cur = A @ z0 + r0 if nr else r0.copy()
+    r_cur = mv(A, z0) + r0 if nr else r0.copy()
     if ratio_test and not has_guess:
         sat &= r_cur <= feas_tol
     a_norm = row_norms(A)
@@ -254,7 +255,7 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
         AV = gather_rows(A, V)
         O = np.vstack((Ec, AV)) if V.size else Ec
         o0 = np.concatenate((r_eq0, r0[V])) if V.size else r_eq0
-        o = (O @ z_cur + o0) if O.shape[0] else o0.copy()
+        o = (mv(O, z_cur) + o0) if O.shape[0] else o0.copy()
         have_rows = S.size > 0
         qr = np.zeros((1, nr)).T; tau = np.zeros(0); grank = 0
         grows = np.zeros(0, np.int64); gd = np.zeros(0)
@@ -277,7 +278,7 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
             z = z_cur + lstsq_min_norm(O, -o, rank_tol)
         else:
             z = z_cur.copy()
-        r = A @ z + r0
+        r = mv(A, z) + r0
         broken = (r < neg_tol) & ~(sat | viol)
         if have_rows and grank == nr and np.any(broken & hard_row):
             break   # a vertex that breaks a hard row: a wrong guess (see solver.polish)
@@ -325,13 +326,13 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
                 has_first = True
                 z_cur, r_cur = z_last, r_last
                 continue
-        r_eq = Ec @ z + r_eq0 if me else r_eq0.copy()
+        r_eq = mv(Ec, z) + r_eq0 if me else r_eq0.copy()
         rV = np.minimum(r[V], 0.0)
         grad = np.zeros(nr)
         if me:
-            grad += np.ascontiguousarray(Ec.T) @ r_eq
+            grad += mv(np.ascontiguousarray(Ec.T), r_eq)
         if V.size:
-            grad += np.ascontiguousarray(AV.T) @ rV
+            grad += mv(np.ascontiguousarray(AV.T), rV)
         mult = np.zeros(S.size)
         on = _on_bound(r[S], r0[S], feas_tol[S])
         if have_rows and grank:
@@ -365,13 +366,13 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
             lam_S[np.nonzero(on)[0]] = sol
         lam_S = np.maximum(lam_S, 0.0)
         AS = gather_rows(A, S)
-        stat = grad - np.ascontiguousarray(AS.T) @ lam_S if S.size else grad.copy()
+        stat = grad - mv(np.ascontiguousarray(AS.T), lam_S) if S.size else grad.copy()
         stat_n = np.abs(stat).max() if nr else 0.0
         terms = np.zeros(nr)
         if me:
-            terms += np.ascontiguousarray(np.abs(Ec).T) @ np.abs(r_eq)
+            terms += mv(np.ascontiguousarray(np.abs(Ec).T), np.abs(r_eq))
         if V.size:
-            terms += np.ascontiguousarray(np.abs(AV).T) @ np.abs(rV)
+            terms += mv(np.ascontiguousarray(np.abs(AV).T), np.abs(rV))
         # the gradient's terms only, not the multipliers' (see polish.polish_level)
         tmax = terms.max() if nr else 0.0
         if stat_n > 1e-8 * (1.0 + max(tmax, 0.0)) + _rounding(Ec, r_eq0, AV, r0[V], z):
@@ -481,7 +482,7 @@ def crossover_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, rank_tol, rounds)
                 t_max = tb[j]
                 block = hb[tb <= tb[j] + 1e-12]
                 has_block = True
-        r_eq = Ec @ z + r_eq0 if me else r_eq0.copy()
+        r_eq = mv(Ec, z) + r_eq0 if me else r_eq0.copy()
         Ed = Ec @ d if me else np.zeros(0)
         if t_max >= 1.0:
             r1 = r + s
@@ -499,7 +500,7 @@ def crossover_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, rank_tol, rounds)
             t = _line_minimum(r_eq @ Ed if me else 0.0, Ed @ Ed if me else 0.0,
                               r[el], s[el], t_max)
         z = z + t * d
-        r = A @ z + r0
+        r = mv(A, z) + r0
         if has_block and t >= t_max:
             sat[block] = True
             continue
@@ -512,10 +513,10 @@ def crossover_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, rank_tol, rounds)
         if V_new.size != V.size or np.any(V_new != V):
             continue
         if have_rows and grank and S.size:
-            r_eq = Ec @ z + r_eq0 if me else r_eq0.copy()
+            r_eq = mv(Ec, z) + r_eq0 if me else r_eq0.copy()
             grad = np.zeros(nr)
             if me:
-                grad += np.ascontiguousarray(Ec.T) @ r_eq
+                grad += mv(np.ascontiguousarray(Ec.T), r_eq)
             if V.size:
                 grad += np.ascontiguousarray(AV.T) @ np.minimum(r[V], 0.0)
             lam_S = np.zeros(S.size)

@@ -49,7 +49,7 @@ def sparsity(M):
     return cols, count
 
 
-@njit
+@njit(inline="always")   # once per row joining the inactive set
 def row_sparsity(row, limit, cols):
     """Row ``row``'s nonzero columns into ``cols``, in increasing order; returns their
     number, or -1 when there are more than ``limit``."""
