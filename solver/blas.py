@@ -60,14 +60,14 @@ else:
         np.dot(a, x, out=out)
 
 
-@njit
+@njit(inline="always")
 def mv_into(a, x, out):
     """``out[:] = a @ x`` (``a`` C or Fortran order, ``x`` and ``out`` contiguous; shapes
     are not checked)."""
     _gemv(a, x, out)
 
 
-@njit
+@njit(inline="always")   # a product's arrays not taken once more
 def mv(a, x):
     """``a @ x`` as a new array (see :func:`mv_into`)."""
     out = np.empty(a.shape[0])

@@ -94,7 +94,7 @@ def _amax(a):
     return m
 
 
-@njit
+@njit(inline="always")   # twice per Newton iteration: its 17 arrays taken once
 def _direction(form, E, A, At, Et, fac, r_eq, lam, gamma, base, Kp, denom, dw, dlam, q):
     """The Newton direction for the complementarity right-hand side ``base``: ``dz``, ``t``;
     ``dw``, ``dlam`` in place (ipm.solve_level's ``direction``; ``q`` a work array)."""

@@ -148,13 +148,36 @@ def _on_bound(r, r0, feas_tol):
 
 
 @njit
-def _rounding(E, r_eq0, AV, r0V, z):
-    """:func:`solver.polish._rounding`: rounding level of the one-sided gradient."""
+def _abs_max(a):
+    """``np.abs(a).max()`` of a non-empty ``a`` (NaN if it holds one, as numpy)."""
+    m = 0.0
+    for i in range(a.size):
+        v = abs(a[i])
+        if np.isnan(v):
+            return v
+        if v > m:
+            m = v
+    return m
+
+
+@njit
+def _on_bound_at(r, r0, feas_tol, S):
+    """:func:`_on_bound` of the rows ``S``."""
+    on = np.empty(S.size, np.bool_)
+    for t in range(S.size):
+        i = S[t]
+        on[t] = abs(r[i]) <= feas_tol[i] or (r0[i] < 0.0 and abs(r[i] - r0[i]) <= feas_tol[i])
+    return on
+
+
+@njit
+def _rounding(absE, absET, r_eq0, AV, r0V, z):
+    """:func:`solver.polish._rounding`: rounding level of the one-sided gradient
+    (``absE = |E|`` and its transpose in C order given)."""
     az = np.abs(z)
     out = 0.0
-    if E.shape[0]:
-        aM = np.abs(E)
-        v = mv(np.ascontiguousarray(aM.T), mv(aM, az) + np.abs(r_eq0))
+    if absE.shape[0]:
+        v = mv(absET, mv(absE, az) + np.abs(r_eq0))
         out = max(out, v.max() if v.size else 0.0)
     if AV.shape[0]:
         aM = np.abs(AV)
@@ -169,7 +192,7 @@ def _far_from_start(A, r0, z):
     if A.shape[0] == 0:
         return False
     v = mv(np.abs(A), np.abs(z))
-    return v.max() > FAR_FROM_START * (1.0 + np.abs(r0).max())
+    return v.max() > FAR_FROM_START * (1.0 + _abs_max(r0))
 
 
 @njit
@@ -246,9 +269,14 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
         sat &= r_cur <= feas_tol
     a_norm = row_norms(A)
     Ec = np.ascontiguousarray(E)
+    EcT = np.ascontiguousarray(Ec.T)           # the gradient's and its terms' matrices
+    absEc = np.abs(Ec)
+    absEcT = np.ascontiguousarray(absEc.T)
     # saturated rows a step pushed past their bound: enforced first since (polish.py)
     first = np.zeros(mi)
     has_first = False
+    qr = np.zeros((1, nr)).T; tau = np.zeros(0)       # a round with saturated rows sets them
+    grows = np.zeros(0, np.int64); gd = np.zeros(0)
     for _ in range(rounds):
         S = np.nonzero(sat)[0]
         V = np.nonzero(viol)[0]
@@ -257,8 +285,7 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
         o0 = np.concatenate((r_eq0, r0[V])) if V.size else r_eq0
         o = (mv(O, z_cur) + o0) if O.shape[0] else o0.copy()
         have_rows = S.size > 0
-        qr = np.zeros((1, nr)).T; tau = np.zeros(0); grank = 0
-        grows = np.zeros(0, np.int64); gd = np.zeros(0)
+        grank = 0
         if have_rows:
             C = gather_rows(A, S)
             c = -r_cur[S]
@@ -330,11 +357,11 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
         rV = np.minimum(r[V], 0.0)
         grad = np.zeros(nr)
         if me:
-            grad += mv(np.ascontiguousarray(Ec.T), r_eq)
+            grad += mv(EcT, r_eq)
         if V.size:
             grad += mv(np.ascontiguousarray(AV.T), rV)
         mult = np.zeros(S.size)
-        on = _on_bound(r[S], r0[S], feas_tol[S])
+        on = _on_bound_at(r, r0, feas_tol, S)
         if have_rows and grank:
             mu = guessed_multipliers(qr, tau, grank, gd, grad)
             for i in range(grank):
@@ -367,15 +394,16 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
         lam_S = np.maximum(lam_S, 0.0)
         AS = gather_rows(A, S)
         stat = grad - mv(np.ascontiguousarray(AS.T), lam_S) if S.size else grad.copy()
-        stat_n = np.abs(stat).max() if nr else 0.0
+        stat_n = _abs_max(stat) if nr else 0.0
         terms = np.zeros(nr)
         if me:
-            terms += mv(np.ascontiguousarray(np.abs(Ec).T), np.abs(r_eq))
+            terms += mv(absEcT, np.abs(r_eq))
         if V.size:
             terms += mv(np.ascontiguousarray(np.abs(AV).T), np.abs(rV))
         # the gradient's terms only, not the multipliers' (see polish.polish_level)
         tmax = terms.max() if nr else 0.0
-        if stat_n > 1e-8 * (1.0 + max(tmax, 0.0)) + _rounding(Ec, r_eq0, AV, r0[V], z):
+        rounding = _rounding(absEc, absEcT, r_eq0, AV, r0[V], z)
+        if stat_n > 1e-8 * (1.0 + max(tmax, 0.0)) + rounding:
             inside = viol & (r > 0.0)
             if inside.any():
                 # "violated" rows left inside their bound: out of the guess, step again

@@ -44,12 +44,16 @@ def standardize_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, 
     pg = 0
     for k in range(L):
         for i in range(eq_off[k], eq_off[k + 1]):
-            E[pe] = A_eq[i]; e[pe] = b_eq[i]; e_src[pe] = SRC_EQ; e_idx[pe] = i - eq_off[k]
+            for j in range(n):
+                E[pe, j] = A_eq[i, j]
+            e[pe] = b_eq[i]; e_src[pe] = SRC_EQ; e_idx[pe] = i - eq_off[k]
             pe += 1
         i0 = in_off[k]
         for i in range(i0, in_off[k + 1]):        # A_in twins
             if lb[i] == ub[i]:
-                E[pe] = A_in[i]; e[pe] = lb[i]; e_src[pe] = SRC_IN; e_idx[pe] = i - i0
+                for j in range(n):
+                    E[pe, j] = A_in[i, j]
+                e[pe] = lb[i]; e_src[pe] = SRC_IN; e_idx[pe] = i - i0
                 pe += 1
         if has_x[k]:
             for j in range(n):
@@ -58,12 +62,16 @@ def standardize_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, 
                     pe += 1
         for i in range(i0, in_off[k + 1]):        # A_in lower sides
             if lb[i] != ub[i] and np.isfinite(lb[i]):
-                G[pg] = A_in[i]; g[pg] = lb[i]; g_src[pg] = SRC_IN; g_idx[pg] = i - i0
+                for j in range(n):
+                    G[pg, j] = A_in[i, j]
+                g[pg] = lb[i]; g_src[pg] = SRC_IN; g_idx[pg] = i - i0
                 g_side[pg] = 1
                 pg += 1
         for i in range(i0, in_off[k + 1]):        # A_in upper sides
             if lb[i] != ub[i] and np.isfinite(ub[i]):
-                G[pg] = -A_in[i]; g[pg] = -ub[i]; g_src[pg] = SRC_IN; g_idx[pg] = i - i0
+                for j in range(n):
+                    G[pg, j] = -A_in[i, j]
+                g[pg] = -ub[i]; g_src[pg] = SRC_IN; g_idx[pg] = i - i0
                 g_side[pg] = -1
                 pg += 1
         if has_x[k]:
