@@ -102,7 +102,7 @@ def factor(form, E, A, EtE, d, reg, rank_tol):
     return buf, sq, tau[:k].copy(), perm, rank, 0
 
 
-@njit
+@njit(inline="always")   # twice per Newton iteration: its arrays taken once
 def solve(form, E, A, At, Et, fac, r_eq, q):
     """The Newton step ``dz`` for the residuals ``r_eq`` and the row terms ``q``
     (``At``, ``Et``: ``A.T``, ``E.T`` in C order, made once per level)."""
@@ -115,9 +115,12 @@ def solve(form, E, A, At, Et, fac, r_eq, q):
             rhs += mv(At, q)
         if r_eq.size:
             rhs += mv(Et, r_eq)
-        y = rhs * v
-        lapack.potrs_upper(F, y)
-        return -(y * v)
+        for i in range(nr):
+            rhs[i] *= v[i]
+        lapack.potrs_upper(F, rhs)
+        for i in range(nr):
+            rhs[i] = -(rhs[i] * v[i])
+        return rhs
     dz = np.zeros(nr)
     r = rank
     if r == 0:

@@ -240,8 +240,16 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
         A_g = np.empty((mi, nr))
         project(Gk, gnk, N, n_scale, n_cols, A_g)
         A = np.vstack((A_g, A_h))
-        r0 = np.concatenate((mv(Gk, x) - gk, mv(inA[:mh], x) - inb[:mh]))
-        row_scale = np.concatenate((np.where(gnk > 0, gnk, 1.0), ones[:mh]))
+        r0 = np.empty(mi + mh)
+        row_scale = np.ones(mi + mh)
+        Gx = mv(Gk, x)
+        for i in range(mi):
+            r0[i] = Gx[i] - gk[i]
+            if gnk[i] > 0:
+                row_scale[i] = gnk[i]
+        Hx = mv(inA[:mh], x)
+        for i in range(mh):
+            r0[mi + i] = Hx[i] - inb[i]
         own_keys = row_keys(np.full(mi, k, np.int64), gsk, gik, gdk)
         hard_keys = row_keys(inlev[:mh], insrc[:mh], inidx[:mh], inside[:mh])
         E_level = np.empty((me, nr))
@@ -265,7 +273,9 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
         if used >= 0:
             form = used
         kkt[k] = kk
-        x = x + mv(N, z)
+        Nz = mv(N, z)
+        for i in range(n):
+            x[i] += Nz[i]
         w_g, lam_g = w[:mi], lam[:mi]
         w_h, lam_h = w[mi:], lam[mi:]
         if want_mult:
