@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from .jit import njit
-from .blas import mv
+from .blas import gram, mv
 from .jit_nullspace import qr_rank
 from . import lapack
 
@@ -48,7 +48,7 @@ def _assemble(A, sq, EtE, inv, scaled):
     for i in range(mi):
         for j in range(nr):
             B[i, j] = A[i, j] * sq[i]
-    M = B.T @ B if mi else np.zeros((nr, nr))      # B.T: Fortran order, no copy
+    M = gram(B) if mi and nr else np.zeros((nr, nr))   # dsyrk (solver.blas)
     M += EtE
     if scaled:
         for i in range(nr):
