@@ -10,11 +10,18 @@ that took the most samples: compiled functions by their module and name, LAPACK/
 routines, the interpreter and ``malloc``.
 
     python examples/profile_core.py [--cases 'c_mixnp_n20_*'] [--warm] [--seconds 10]
-        [--top 30] [--json out/profile_core.json] [--no-perf]
+        [--top 30] [--json out/profile_core.json] [--no-perf] [--refcounts N]
 
 ``--warm``: every solve warm-started from the previous solve of its case (the refinement's
 active-set rounds, as in a control loop); else cold solves. ``--no-perf``: run the
 workload and write the map only (no profile), e.g. to profile with other tools.
+
+``--refcounts N``: instead of sampling, count exactly what numba's reference counting and
+allocation cost (issue 11, seventh session: on a Panda tick's compiled call they were 41 %
+and 18 % of the samples): ``gdb`` attaches to a child that solves each case ``N`` times,
+stops at every ``NRT_incref`` / ``NRT_decref`` (and ``NRT_MemInfo_alloc_aligned``), notes
+the compiled function it was called from and continues; prints the counts per solve by
+function. Needs Debian's gdb and permission to attach (ptrace); slow (tens of seconds).
 The case set is ``tests/data`` (copied from the project's cases).
 """
 
@@ -152,6 +159,131 @@ def workload(pattern: str, warm: bool, seconds: float) -> dict:
             "named_functions": named}
 
 
+#: gdb's side of --refcounts: a breakpoint per address that records its caller and goes on
+_GDB_SCRIPT = """
+import collections, gdb, os
+counts = collections.Counter()
+class Count(gdb.Breakpoint):
+    def __init__(self, where, tag):
+        super().__init__(where, internal=True)
+        self.tag = tag
+    def stop(self):
+        counts[(self.tag, int(gdb.parse_and_eval("*(unsigned long *)$rsp")))] += 1
+        return False
+for tag, where in enumerate(os.environ["PROFILE_CORE_BREAK"].split(",")):
+    Count(where, tag)
+open(os.environ["PROFILE_CORE_GO"], "w").close()
+gdb.execute("continue")
+with open(os.environ["PROFILE_CORE_COUNTS"], "w") as fh:
+    for (tag, ra), c in counts.items():
+        fh.write(f"{tag} {ra:x} {c}\\n")
+"""
+
+_COUNTED = ("reference increments", "reference decrements", "allocations")
+
+
+def count_by_function(lines, symbols) -> dict:
+    """``{kind: {function: count}}`` from gdb's ``tag return-address count`` lines and the
+    perf map's ``(start, size, name)`` entries (callers outside them: ``other``)."""
+    import bisect
+    symbols = sorted(symbols)
+    starts = [a for a, _, _ in symbols]
+    out: dict = {kind: defaultdict(int) for kind in _COUNTED}
+    for line in lines:
+        tag, ra, c = line.split()
+        ra = int(ra, 16)
+        i = bisect.bisect_right(starts, ra) - 1
+        name = symbols[i][2] if i >= 0 and ra < starts[i] + symbols[i][1] else "other"
+        out[_COUNTED[int(tag)]][name] += int(c)
+    return out
+
+
+def refcount_child(pattern: str, warm: bool, solves: int) -> None:
+    """The child of --refcounts: prepare, tell the parent its pid, wait, solve, say done."""
+    from solver import solve
+    from solver.io import read_case
+
+    cases = [read_case(p) for p in sorted(DATA.glob(f"{pattern}.hlsp.txt"))]
+    starts = [solve(c.levels, n=c.n).warm_start for c in cases]   # compile or load
+    for i, c in enumerate(cases):
+        solve(c.levels, n=c.n, warm_start=starts[i] if warm else None)
+    write_perf_map()
+    go = Path(os.environ["PROFILE_CORE_GO"])
+    Path(os.environ["PROFILE_CORE_PID"]).write_text(str(os.getpid()))
+    while not go.exists():
+        time.sleep(0.05)
+    for _ in range(solves):
+        for i, c in enumerate(cases):
+            solve(c.levels, n=c.n, warm_start=starts[i] if warm else None)
+    Path(os.environ["PROFILE_CORE_DONE"]).write_text("done")
+    time.sleep(60)   # the parent interrupts
+
+
+def count_refcounts(args) -> int:
+    """--refcounts: the child under gdb; returns the exit status."""
+    import signal
+    if shutil.which("gdb") is None:
+        print("gdb is not installed (Debian: apt install gdb): nothing counted")
+        return 0
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, **{f"PROFILE_CORE_{k}": str(Path(tmp) / k.lower())
+                                for k in ("GO", "PID", "DONE", "COUNTS")}}
+        child = subprocess.Popen([sys.executable, __file__, "--child", "--cases", args.cases,
+                                  "--refcounts", str(args.refcounts)]
+                                 + (["--warm"] if args.warm else []), env=env)
+        pid_file = Path(env["PROFILE_CORE_PID"])
+        while not pid_file.exists() and child.poll() is None:
+            time.sleep(0.1)
+        if child.poll() is not None:
+            print(f"the child failed (status {child.returncode})")
+            return 1
+        pid = int(pid_file.read_text())
+        symbols, where = [], {}
+        for line in Path(f"/tmp/perf-{pid}.map").read_text().splitlines():
+            a, size, name = line.split(" ", 2)
+            symbols.append((int(a, 16), int(size, 16), name))
+            where[name] = f"*0x{a}"
+        env["PROFILE_CORE_BREAK"] = ",".join((where["numba.NRT_incref"],
+                                              where["numba.NRT_decref"],
+                                              "NRT_MemInfo_alloc_aligned"))
+        script = Path(tmp) / "count.py"
+        script.write_text(_GDB_SCRIPT)
+        gdb = subprocess.Popen(["gdb", "-q", "-batch", "-p", str(pid), "-x", str(script)],
+                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               text=True)
+        done = Path(env["PROFILE_CORE_DONE"])
+        while not done.exists() and child.poll() is None and gdb.poll() is None:
+            time.sleep(0.2)
+        child.send_signal(signal.SIGINT)   # gdb's continue returns; it writes and detaches
+        log, _ = gdb.communicate(timeout=120)
+        child.kill()
+        child.wait()
+        counts_file = Path(env["PROFILE_CORE_COUNTS"])
+        if not counts_file.exists():
+            print(f"gdb counted nothing (attach refused? ptrace_scope):\n{log[-2000:]}")
+            return 1
+        counts = count_by_function(counts_file.read_text().splitlines(), symbols)
+    n_cases = len(list(DATA.glob(f"{args.cases}.hlsp.txt")))
+    per = max(1, args.refcounts * n_cases)
+    print(f"{'warm' if args.warm else 'cold'} solves of {n_cases} cases ({args.cases}), "
+          f"{args.refcounts} each, per solve:")
+    for kind in _COUNTED:
+        print(f"  {kind:22s} {sum(counts[kind].values()) / per:8.0f}")
+    total = defaultdict(int)
+    for kind in _COUNTED[:2]:
+        for name, c in counts[kind].items():
+            total[name] += c
+    print(f"\nreference count operations per solve by the function that made them (top {args.top}):")
+    for name, c in sorted(total.items(), key=lambda kv: -kv[1])[:args.top]:
+        print(f"  {c / per:8.0f}  {name}")
+    path = write_json(json_path(args), {"cases": args.cases, "warm": args.warm,
+                                        "solves_per_case": args.refcounts,
+                                        "per_solve": {k: {n: c / per for n, c in v.items()}
+                                                      for k, v in counts.items()}})
+    print(f"wrote {path}")
+    return 0
+
+
 def category(dso: str, sym: str) -> str:
     if sym.startswith("numba.NRT") or sym.startswith("numba.nrt"):
         return "numba reference counting"
@@ -190,8 +322,17 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--top", type=int, default=30)
     ap.add_argument("--no-perf", action="store_true", help="no profile: workload and map only")
+    ap.add_argument("--refcounts", type=int, default=0, metavar="N",
+                    help="count reference-count operations and allocations under gdb instead "
+                         "(N solves of each case)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.refcounts:
+        if args.child:
+            keep_object_code()
+            refcount_child(args.cases, args.warm, args.refcounts)
+            return 0
+        return count_refcounts(args)
     if args.child or args.no_perf or shutil.which("perf") is None:
         if not (args.child or args.no_perf):
             print("perf is not installed (Debian: apt install linux-perf): workload only")

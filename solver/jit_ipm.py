@@ -20,7 +20,7 @@ import numpy as np
 from .jit import njit
 from .blas import mv
 from .jit_newton_system import LS, NF, begin, factor, solve
-from .jit_polish import crossover_level, guessed_active_set, polish_level
+from .jit_polish import crossover_level, guessed_active_set, max_nan, polish_level
 
 OPT_TOL, OPT_TOL_C, OPT_XI, OPT_RANK_TOL, OPT_REG, OPT_FTB, OPT_TRIGGER, OPT_MAX_ITER, \
     OPT_POLISH, OPT_MULT = range(10)
@@ -71,19 +71,6 @@ def _all_finite(a):
         if not np.isfinite(v):
             return False
     return True
-
-
-@njit
-def _scaled_max(a, s):
-    """``(a * s).max()`` (NaN if any product is NaN, as numpy)."""
-    m = -np.inf
-    for i in range(a.size):
-        v = a[i] * s[i]
-        if np.isnan(v):
-            return v
-        if v > m:
-            m = v
-    return m
 
 
 @njit
@@ -209,7 +196,7 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
     for it in range(max_iter + 1):
         for i in range(mi):
             comp[i] = lam[i] * w[i]
-        compn = _scaled_max(comp, inv_s2) if mi else 0.0
+        compn = max_nan(comp, inv_s2, False) if mi else 0.0
         if compn <= tol_c:
             kkt, converged = _kkt_test(E, A, At, Et, r_eq, r, w, lam, gamma, compn, tol, tol_c)
             if converged:

@@ -65,23 +65,19 @@ def _active_lists(e_src, e_idx, g_src, g_idx, ag, n_e):
     ins = np.empty(n_e + ag.size, np.int64)
     bnd = np.empty(n_e + ag.size, np.int64)
     a = b = c = 0
-    for i in range(n_e):
-        if e_src[i] == SRC_EQ:
-            eq[a] = e_idx[i]
+    for t in range(n_e + ag.size):     # the level's equality rows, then its active ones
+        if t < n_e:
+            src, idx = e_src[t], e_idx[t]
+        else:
+            src, idx = g_src[ag[t - n_e]], g_idx[ag[t - n_e]]
+        if src == SRC_EQ and t < n_e:
+            eq[a] = idx
             a += 1
-        elif e_src[i] == SRC_IN:
-            ins[b] = e_idx[i]
+        elif src == SRC_IN:
+            ins[b] = idx
             b += 1
-        elif e_src[i] == SRC_BOUND:
-            bnd[c] = e_idx[i]
-            c += 1
-    for t in range(ag.size):
-        i = ag[t]
-        if g_src[i] == SRC_IN:
-            ins[b] = g_idx[i]
-            b += 1
-        elif g_src[i] == SRC_BOUND:
-            bnd[c] = g_idx[i]
+        elif src == SRC_BOUND:
+            bnd[c] = idx
             c += 1
     return eq[:a], _sorted_unique(ins, b), _sorted_unique(bnd, c)
 

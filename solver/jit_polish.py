@@ -148,11 +148,12 @@ def _on_bound(r, r0, feas_tol):
 
 
 @njit
-def _abs_max(a):
-    """``np.abs(a).max()`` of a non-empty ``a`` (NaN if it holds one, as numpy)."""
-    m = 0.0
+def max_nan(a, s, absolute):
+    """``np.abs(a).max()`` (``absolute``) or ``(a * s).max()`` of a non-empty ``a``, NaN
+    if an entry is NaN (as numpy's)."""
+    m = -np.inf
     for i in range(a.size):
-        v = abs(a[i])
+        v = abs(a[i]) if absolute else a[i] * s[i]
         if np.isnan(v):
             return v
         if v > m:
@@ -192,7 +193,7 @@ def _far_from_start(A, r0, z):
     if A.shape[0] == 0:
         return False
     v = mv(np.abs(A), np.abs(z))
-    return v.max() > FAR_FROM_START * (1.0 + _abs_max(r0))
+    return v.max() > FAR_FROM_START * (1.0 + max_nan(r0, r0, True))
 
 
 @njit
@@ -394,7 +395,7 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
         lam_S = np.maximum(lam_S, 0.0)
         AS = gather_rows(A, S)
         stat = grad - mv(np.ascontiguousarray(AS.T), lam_S) if S.size else grad.copy()
-        stat_n = _abs_max(stat) if nr else 0.0
+        stat_n = max_nan(stat, stat, True) if nr else 0.0
         terms = np.zeros(nr)
         if me:
             terms += mv(absEcT, np.abs(r_eq))

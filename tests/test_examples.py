@@ -251,3 +251,18 @@ def test_profile_core_names_the_compiled_functions(tmp_path):
     assert stats["solves"] > 0 and stats["cases"] == 8
     # the solver's compiled functions (dozens), not just numba's reference counting (6)
     assert stats["named_functions"] > 30, stats
+
+
+def test_profile_core_counts_by_calling_function():
+    """--refcounts' bookkeeping: gdb's return addresses land in the function whose range
+    holds them (the perf map's), per kind; an address outside every range is ``other``."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("profile_core", EXAMPLES / "profile_core.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    symbols = [(0x2000, 0x100, "solver.b"), (0x1000, 0x80, "solver.a")]
+    lines = ["0 1010 3", "1 1010 2", "0 20ff 5", "2 2000 1", "0 1080 7", "1 fff 4"]
+    counts = mod.count_by_function(lines, symbols)
+    assert dict(counts["reference increments"]) == {"solver.a": 3, "solver.b": 5, "other": 7}
+    assert dict(counts["reference decrements"]) == {"solver.a": 2, "other": 4}
+    assert dict(counts["allocations"]) == {"solver.b": 1}
