@@ -31,16 +31,18 @@ if JIT_ENABLED:
     from numba.core import cgutils as _cgutils
     from numba.core.errors import TypingError as _TypingError
     from numba.extending import intrinsic as _intrinsic
-    from numba.np.linalg import call_xxgemv as _call_xxgemv
-    from numba.np.linalg import ensure_blas as _ensure_blas
+    try:   # numba's own helpers (internal API): if a numba release moves them, np.dot below
+        from numba.np.linalg import call_xxgemv as _call_xxgemv
+        from numba.np.linalg import ensure_blas as _ensure_blas
+    except ImportError:  # pragma: no cover - numba 0.68 has them
+        _call_xxgemv = None
     import llvmlite.binding as _llvm
     from llvmlite import ir as _ir
     from numba.extending import get_cython_function_address as _address
 
     _llvm.add_symbol(_DSYRK, _address("scipy.linalg.cython_blas", "dsyrk"))
 
-    @_intrinsic
-    def _gemv(typingctx, a, x, out):
+    def _gemv_intrinsic(typingctx, a, x, out):
         """``out = a @ x`` as numba's ``np.dot(a, x, out)`` computes it (matrix * vector)."""
         for name, ty, ndim, layouts in (("a", a, 2, "CF"), ("x", x, 1, "C"), ("out", out, 1, "C")):
             if not (isinstance(ty, _types.Array) and ty.dtype == _types.float64
@@ -68,6 +70,13 @@ if JIT_ENABLED:
             return context.get_dummy_value()
 
         return _types.void(a, x, out), codegen
+
+    if _call_xxgemv is not None:
+        _gemv = _intrinsic(_gemv_intrinsic)
+    else:  # pragma: no cover - see the import
+        @njit
+        def _gemv(a, x, out):
+            np.dot(a, x, out)
 
     @_intrinsic
     def _syrk(typingctx, b, c):
