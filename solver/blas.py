@@ -3,7 +3,7 @@
 ``A @ x`` in numba code goes through three compiled layers (``np.dot(a, b)`` ->
 ``np.dot(a, b, out)`` -> the BLAS call), each taking its arrays' references again: on a
 Panda tick (n = 7, five levels) the products made 15 % of the compiled call's reference
-count operations, which were 40 % of its time. :func:`mv` and :func:`mv_into` make the
+count operations, which were 40 % of its time. :func:`mv` makes the
 same BLAS call (numba's own ``numba_xxgemv`` helper, so scipy's ``dgemv`` with the same
 arguments: the same result to the bit) from one compiled function.
 
@@ -22,7 +22,7 @@ import numpy as np
 
 from .jit import JIT_ENABLED, njit
 
-__all__ = ["gram", "mv", "mv_into"]
+__all__ = ["gram", "mv"]
 
 _DSYRK = "hlsp_blas_dsyrk"
 
@@ -119,16 +119,10 @@ else:
         c[:, :] = b.T @ b
 
 
-@njit(inline="always")
-def mv_into(a, x, out):
-    """``out[:] = a @ x`` (``a`` C or Fortran order, ``x`` and ``out`` contiguous; shapes
-    are not checked)."""
-    _gemv(a, x, out)
-
-
 @njit(inline="always")   # a product's arrays not taken once more
 def mv(a, x):
-    """``a @ x`` as a new array (see :func:`mv_into`)."""
+    """``a @ x`` as a new array (``a`` C or Fortran order, ``x`` contiguous; shapes are not
+    checked)."""
     out = np.empty(a.shape[0])
     _gemv(a, x, out)
     return out

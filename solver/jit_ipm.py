@@ -308,7 +308,7 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
         # iterative refinement of an equality-only level (see solver.ipm.solve_level)
         for _ in range(2):
             dz = solve(form, E, A, At, Et, fac, r_eq, empty)
-            r_new = r_eq + np.ascontiguousarray(E) @ dz
+            r_new = r_eq + mv(Ec, dz)
             if not (_all_finite(dz) and r_new @ r_new < 0.5 * (r_eq @ r_eq)):
                 break
             z += dz
@@ -318,7 +318,7 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
         if changed:
             z = z_kept
             r = A @ z + r0
-            r_eq = np.ascontiguousarray(E) @ z + r_eq0 if me else r_eq0.copy()
+            r_eq = mv(Ec, z) + r_eq0 if me else r_eq0.copy()
             for i in range(ne, mi):
                 w[i] = max(r[i], 0.0)
     return 0, z, r_eq, r, w.copy(), lam.copy(), iterations, kkt, converged, form

@@ -138,16 +138,6 @@ TOWARD_START_ROUNDS = 10
 
 
 @njit
-def _on_bound(r, r0, feas_tol):
-    """Saturated rows on their bound (may carry a multiplier): within ``feas_tol`` of 0,
-    or, having started beyond it (``r0 < 0``), of their start (solver.polish._on_bound)."""
-    on = np.empty(r.size, np.bool_)
-    for i in range(r.size):
-        on[i] = abs(r[i]) <= feas_tol[i] or (r0[i] < 0.0 and abs(r[i] - r0[i]) <= feas_tol[i])
-    return on
-
-
-@njit
 def max_nan(a, s, absolute):
     """``np.abs(a).max()`` (``absolute``) or ``(a * s).max()`` of a non-empty ``a``, NaN
     if an entry is NaN (as numpy's)."""
@@ -162,8 +152,10 @@ def max_nan(a, s, absolute):
 
 
 @njit
-def _on_bound_at(r, r0, feas_tol, S):
-    """:func:`_on_bound` of the rows ``S``."""
+def _on_bound(r, r0, feas_tol, S):
+    """Saturated rows ``S`` on their bound (may carry a multiplier): within ``feas_tol`` of
+    0, or, having started beyond it (``r0 < 0``), of their start (solver.polish._on_bound
+    of ``r[S], r0[S], feas_tol[S]``)."""
     on = np.empty(S.size, np.bool_)
     for t in range(S.size):
         i = S[t]
@@ -362,7 +354,7 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
         if V.size:
             grad += mv(np.ascontiguousarray(AV.T), rV)
         mult = np.zeros(S.size)
-        on = _on_bound_at(r, r0, feas_tol, S)
+        on = _on_bound(r, r0, feas_tol, S)
         if have_rows and grank:
             mu = guessed_multipliers(qr, tau, grank, gd, grad)
             for i in range(grank):
@@ -556,7 +548,7 @@ def crossover_level(E, r_eq0, A, r0, n_elastic, row_scale, z0, rank_tol, rounds)
             if np.any(lam_S < -1e-9 * scale):
                 # dependent working rows: non-negative multipliers by NNLS, if they exist
                 # (solver.polish.crossover_level)
-                on = _on_bound(r[S], r0[S], feas_tol[S])
+                on = _on_bound(r, r0, feas_tol, S)
                 release = grank == S.size or not on.any()
                 if not release:
                     Con = gather_rows(A, S[on])

@@ -16,6 +16,13 @@ from .jit_nullspace import row_norms
 SRC_EQ, SRC_IN, SRC_BOUND = 0, 1, 2
 
 
+@njit(inline="always")
+def _copy_row(dst, p, src, i, sign):
+    """``dst[p] = sign * src[i]`` entry by entry (no row views; ``sign`` 1 or -1: exact)."""
+    for j in range(src.shape[1]):
+        dst[p, j] = sign * src[i, j]
+
+
 @njit
 def standardize_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x):
     L = eq_off.size - 1
@@ -44,15 +51,13 @@ def standardize_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, 
     pg = 0
     for k in range(L):
         for i in range(eq_off[k], eq_off[k + 1]):
-            for j in range(n):
-                E[pe, j] = A_eq[i, j]
+            _copy_row(E, pe, A_eq, i, 1.0)
             e[pe] = b_eq[i]; e_src[pe] = SRC_EQ; e_idx[pe] = i - eq_off[k]
             pe += 1
         i0 = in_off[k]
         for i in range(i0, in_off[k + 1]):        # A_in twins
             if lb[i] == ub[i]:
-                for j in range(n):
-                    E[pe, j] = A_in[i, j]
+                _copy_row(E, pe, A_in, i, 1.0)
                 e[pe] = lb[i]; e_src[pe] = SRC_IN; e_idx[pe] = i - i0
                 pe += 1
         if has_x[k]:
@@ -62,15 +67,13 @@ def standardize_packed(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, 
                     pe += 1
         for i in range(i0, in_off[k + 1]):        # A_in lower sides
             if lb[i] != ub[i] and np.isfinite(lb[i]):
-                for j in range(n):
-                    G[pg, j] = A_in[i, j]
+                _copy_row(G, pg, A_in, i, 1.0)
                 g[pg] = lb[i]; g_src[pg] = SRC_IN; g_idx[pg] = i - i0
                 g_side[pg] = 1
                 pg += 1
         for i in range(i0, in_off[k + 1]):        # A_in upper sides
             if lb[i] != ub[i] and np.isfinite(ub[i]):
-                for j in range(n):
-                    G[pg, j] = -A_in[i, j]
+                _copy_row(G, pg, A_in, i, -1.0)
                 g[pg] = -ub[i]; g_src[pg] = SRC_IN; g_idx[pg] = i - i0
                 g_side[pg] = -1
                 pg += 1
