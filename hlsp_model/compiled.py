@@ -140,6 +140,7 @@ class CompiledHierarchy:
         self._dx = np.zeros(self.nx)
         self._eval = _Evaluator(self.function, (self._u, self._p), st.n_out)
         self._integrate = _Evaluator(st.integrate, (self._u, self._dx), self.nu)
+        self._euclidean = all(v.euclidean for v in self.variables.values())
         self._bound_templates = [
             (np.full(self.nx, -np.inf), np.full(self.nx, np.inf)) if lay.n_bounds else None
             for lay in st.levels]
@@ -537,6 +538,8 @@ class CompiledHierarchy:
         step = np.asarray(dx, dtype=float)
         if step.shape != (self.nx,):
             raise ValueError(f"dx: expected shape ({self.nx},), got {step.shape}")
+        if self._euclidean:   # every retraction is u + dx: the same sums without CasADi
+            return self._u + step
         self._dx[:] = step
         return self._integrate().copy()
 
@@ -604,14 +607,16 @@ class _Packing:
         """The packed levels of ``out`` (copied out of it), None if a value is not
         finite where it must be."""
         if compiled_glue():
-            ok, A_eq, b_eq, A_in, lb, ub, x_lb, x_ub = pack_stacked(
+            ok, A_eq, b_eq, A_in, lb, ub, x_lb, x_ub, f0 = pack_stacked(
                 out, self.n_rows, self.nx, self.eq_rows, self.in_rows, self.b_eq.start,
                 self.lb.start, self.ub.start, self.bound_lo.start, self.bound_hi.start,
-                self.bound_flat, self.L, self.n_finite)
+                self.bound_flat, self.L, self.n_finite, self.eq_off, self.in_off, self.has_x)
             if not ok:
                 return None
-            return PackedLevels(self.nx, A_eq, b_eq, self.eq_off, A_in, lb, ub, self.in_off,
-                                x_lb, x_ub, self.has_x, self.names)
+            packed = PackedLevels(self.nx, A_eq, b_eq, self.eq_off, A_in, lb, ub, self.in_off,
+                                  x_lb, x_ub, self.has_x, self.names)
+            packed._f0 = f0    # its objectives at dx = 0, made by the same call
+            return packed
         if not np.isfinite(out[:self.n_finite]).all() or np.isnan(out[self.n_finite:]).any():
             return None
         out = out.copy()

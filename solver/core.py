@@ -39,7 +39,7 @@ from .threads import limit_blas_threads
 from .packed import PackedLevels, PackedResult, PackedWarmStart
 from .warm_start import WarmStart
 
-__all__ = ["solve", "FALLBACKS", "compiled_path_enabled"]
+__all__ = ["solve", "FALLBACKS", "compiled_path_enabled", "solve_packed_tick"]
 
 log = logging.getLogger(__name__)
 
@@ -203,25 +203,77 @@ def solve_packed_levels(packed: PackedLevels, method: str = "auto",
     return _solve_compiled(packed, method, options, warm_start, None, time.perf_counter())
 
 
+def solve_packed_tick(packed: PackedLevels, radius: float, scale: np.ndarray | None = None,
+                      method: str = "auto", options: Options | None = None,
+                      warm_start: WarmStart | None = None) -> tuple[Result, np.ndarray]:
+    """:func:`solve_packed_levels` of ``packed.with_trust_region(radius, scale)`` and
+    ``packed.objectives_at(result.x)``, the model's prediction, by one compiled call (a
+    control tick of :class:`solver.sequential.Controller`; the same answer and
+    objectives as the two calls). The caller limits the BLAS threads.
+
+    Returns
+    -------
+    tuple
+        The :class:`~solver.result.Result` and the objectives of ``packed``'s levels at
+        its ``x``.
+    """
+    options = _DEFAULT if options is None else options
+    if (method not in _METHOD or not isinstance(options, Options)
+            or not (warm_start is None or isinstance(warm_start, WarmStart))
+            or not compiled_path_enabled()):
+        res = solve(packed.with_trust_region(radius, scale).levels(), method, options,
+                    packed.n, warm_start)
+        return res, packed.objectives_at(res.x)
+    t0 = time.perf_counter()
+    half = np.full(packed.n, float(radius)) if scale is None else radius * scale
+    res, f_pred = _call_compiled(packed, method, options, warm_start, None, t0, half,
+                                 (radius, scale))
+    if f_pred is None:   # the numpy solver took it
+        f_pred = packed.objectives_at(res.x)
+    return res, f_pred
+
+
 def _solve_compiled(packed: PackedLevels, method, options, warm_start, levels, t0) -> Result:
     """The compiled call on packed levels, the numpy solver where it cannot finish."""
+    return _call_compiled(packed, method, options, warm_start, levels, t0)[0]
+
+
+def _call_compiled(packed: PackedLevels, method, options, warm_start, levels, t0,
+                   tr_half=None, trust_region=None) -> tuple[Result, np.ndarray | None]:
+    """:func:`_solve_compiled`, with the trust-region level when ``tr_half`` is given
+    (:func:`solve_packed_tick`); returns the result and the prediction the call made
+    (None without a trust region or when the numpy solver took the solve)."""
     n = packed.n
     opt = _OPT if options is _DEFAULT else _options_array(options)
     warm = warm_start._packed if type(warm_start) is PackedWarmStart else pack_warm(warm_start)
     try:
-        fout, iout = solve_packed(n, *packed.arrays(), *warm, _METHOD[method], opt)
+        fout, iout = solve_packed(n, *packed.arrays(), *warm, _METHOD[method], opt,
+                                  _Z1 if tr_half is None else tr_half)
     except Exception as exc:  # a compile failure (numba, LAPACK symbols): numpy from now on
         _BROKEN.append(exc)
         log.warning("solver: the compiled core failed (%s: %s); the numpy solver takes "
                     "every solve from now on", type(exc).__name__, exc)
-        return nipm.solve.__wrapped__(packed.levels() if levels is None else levels, method,
-                                      options, n, warm_start)
+        return nipm.solve.__wrapped__(_levels_of(packed, levels, trust_region), method,
+                                      options, n, warm_start), None
     if iout[0] != 0:           # 4: invalid values: the numpy solver raises the message
         FALLBACKS[_REASON[int(iout[0])]] += 1
-        return nipm.solve.__wrapped__(packed.levels() if levels is None else levels, method,
-                                      options, n, warm_start)
+        return nipm.solve.__wrapped__(_levels_of(packed, levels, trust_region), method,
+                                      options, n, warm_start), None
+    f_pred = None
+    if trust_region is not None:   # the prediction closes fout (solver.jit_nipm)
+        cut = fout.size - len(packed)
+        fout, f_pred = fout[:cut], fout[cut:]
     return PackedResult(packed, fout, iout, time.perf_counter() - t0, options.max_iter,
-                        options.multipliers)
+                        options.multipliers, trust_region), f_pred
+
+
+def _levels_of(packed: PackedLevels, levels, trust_region) -> list:
+    """The ``Level`` list the numpy solver takes in place of the compiled call."""
+    if levels is not None:
+        return levels
+    if trust_region is not None:
+        return packed.with_trust_region(*trust_region).levels()
+    return packed.levels()
 
 
 def _options_array(options: Options) -> np.ndarray:

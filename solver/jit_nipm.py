@@ -16,6 +16,18 @@ result's residuals, cold or warm-started. It returns two arrays:
   saturated keys (c), c, violated keys (c)]`` (``c = -1``: not recorded; level status 1
   converged, 2 stopped at the cap). :func:`solver.packed.PackedResult` decodes them.
 
+After the per-level lists ``iout`` holds the warm-start record in the call's layout
+(:func:`_append_warm_record`; ``iout[-1]`` is where it starts), so that a result needs no
+second call to read it.
+
+With a trust region (``tr_half`` not empty: the real-time controller's tick, issue 11) the
+call prepends level 0 ``|dx_j| <= tr_half_j`` and merges the first level's bounds into it
+(:func:`solver.jit_packed.trust_region_packed`, as
+:meth:`solver.packed.PackedLevels.with_trust_region`), solves those levels, and appends to
+``fout`` the objectives of the given levels at the solution
+(:func:`solver.jit_packed.objectives_packed`, the model's prediction; ``L`` values, after
+everything else).
+
 ``status != 0``: the numpy solver must take the solve (2: NNLS reached its iteration cap,
 where scipy raises; 4: invalid values; 5: the normal equations did not factorise).
 """
@@ -28,6 +40,7 @@ from .jit import njit
 from .blas import mv
 from .jit_active_set import add, new_inactive, remove
 from .jit_ipm import OPT_MULT, OPT_POLISH, OPT_RANK_TOL, OPT_XI, retry_level
+from .jit_packed import objectives_packed, trust_region_packed, warm_record
 from .jit_polish import gather_rows
 from .jit_standard_form import SRC_BOUND, SRC_EQ, SRC_IN, standardize_packed
 from .jit_subspace import (active_multipliers, add_active, choose_method, project,
@@ -118,15 +131,22 @@ def valid_packed(A_eq, b_eq, A_in, lb, ub, x_lb, x_ub, has_x):
 
 @njit
 def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
-                     ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, opt):
+                     ws_levels, sat_keys, sat_off, viol_keys, viol_off, method_code, opt,
+                     tr_half):
     """The whole solve, cold or warm (``ws_levels = 0``: no warm start), with the
     interior point where a level needs it; options in ``opt`` (see
-    :data:`solver.jit_ipm.OPT`); five integers per level (the fifth: Newton iterations)."""
+    :data:`solver.jit_ipm.OPT`); five integers per level (the fifth: Newton iterations).
+    ``tr_half`` not empty: the trust-region level first (see the module docstring)."""
     ni = 5      # integers per level before its row lists
     rank_tol = opt[OPT_RANK_TOL]
     xi = opt[OPT_XI]
     polish = opt[OPT_POLISH] != 0.0
     want_mult = opt[OPT_MULT] != 0.0
+    tick = tr_half.size > 0
+    given = (eq_off, in_off, x_lb, x_ub, has_x)   # the levels the prediction is of
+    if tick:
+        eq_off, in_off, x_lb, x_ub, has_x = trust_region_packed(eq_off, in_off, x_lb, x_ub,
+                                                                has_x, tr_half)
     if not valid_packed(A_eq, b_eq, A_in, lb, ub, x_lb, x_ub, has_x):
         iout = np.zeros(2, np.int64)
         iout[0] = 4
@@ -362,9 +382,35 @@ def solve_packed_ipm(n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, ha
                 f += v * v
                 q += 1
         fout[n + L + k] = f
+    iout = _append_warm_record(iout, p, L)
+    if tick:
+        f_pred = objectives_packed(A_eq, b_eq, given[0], A_in, lb, ub, given[1], given[2],
+                                   given[3], given[4], x, False)
+        return np.concatenate((fout[:q], mout, f_pred)), iout
     if want_mult:
-        return np.concatenate((fout[:q], mout)), iout[:p]
-    return fout[:q], iout[:p]
+        return np.concatenate((fout[:q], mout)), iout
+    return fout[:q], iout
+
+
+@njit
+def _append_warm_record(iout, p, L):
+    """``iout[:p]`` followed by the warm-start record of its levels
+    (:func:`solver.jit_packed.warm_record`): ``[levels, iterations, capped, n_s, n_v,
+    s (n_s), so (levels + 1), v (n_v), vo (levels + 1)]``, and, last, where it starts."""
+    m, s, so, v, vo, its, capped = warm_record(iout, L)
+    out = np.empty(p + 5 + s.size + so.size + v.size + vo.size + 1, np.int64)
+    out[:p] = iout[:p]
+    out[p] = m
+    out[p + 1] = its
+    out[p + 2] = capped
+    out[p + 3] = s.size
+    out[p + 4] = v.size
+    q = p + 5
+    for part in (s, so, v, vo):
+        out[q:q + part.size] = part
+        q += part.size
+    out[q] = p
+    return out
 
 
 @njit

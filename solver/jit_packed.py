@@ -127,11 +127,11 @@ def warm_record(iout, L):
 
 @njit
 def pack_stacked(out, n_rows, nx, eq_rows, in_rows, b_eq0, lb0, ub0, blo0, bhi0, bound_flat,
-                 L, n_finite):
+                 L, n_finite, eq_off, in_off, has_x):
     """The stacked output of a compiled hierarchy (``[J | b_eq | lb | ub | bound lo |
-    bound hi]``, see :mod:`hlsp_model.stacked`) cut into the packed arrays; ``ok`` is
-    False when ``J`` or ``b_eq`` holds a non-finite value or a bound is NaN (the caller
-    then names it)."""
+    bound hi]``, see :mod:`hlsp_model.stacked`) cut into the packed arrays, and every
+    level's objective at ``dx = 0`` (:func:`objectives_packed`); ``ok`` is False when ``J``
+    or ``b_eq`` holds a non-finite value or a bound is NaN (the caller then names it)."""
     ok = True
     for i in range(n_finite):
         if not np.isfinite(out[i]):
@@ -163,7 +163,9 @@ def pack_stacked(out, n_rows, nx, eq_rows, in_rows, b_eq0, lb0, ub0, blo0, bhi0,
     for i in range(bound_flat.size):
         fl[bound_flat[i]] = out[blo0 + i]
         fu[bound_flat[i]] = out[bhi0 + i]
-    return ok, A_eq, b_eq, A_in, lb, ub, x_lb, x_ub
+    f0 = objectives_packed(A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
+                           np.zeros(0), True)
+    return ok, A_eq, b_eq, A_in, lb, ub, x_lb, x_ub, f0
 
 
 @njit

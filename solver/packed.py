@@ -21,7 +21,7 @@ from typing import Sequence
 import numpy as np
 
 from . import core
-from .jit_packed import objectives_packed, trust_region_packed, warm_record
+from .jit_packed import objectives_packed, trust_region_packed
 from .level import Level
 from .options import Options
 from .result import LevelMultipliers, LevelResult, Result
@@ -53,11 +53,14 @@ class PackedLevels(Sequence):
     The arrays must be float64 (``eq_off``, ``in_off`` int64), C-contiguous, finite
     where :class:`~solver.level.Level` requires it; nothing is copied or checked here
     (the compiled call checks the values, and the numpy solver, which any invalid
-    problem falls back to, names the level and field).
+    problem falls back to, names the level and field). The packing of
+    :mod:`hlsp_model` hands over the objectives at ``dx = 0`` it computed with the arrays
+    (:meth:`objectives_at_zero` returns them): change the arrays of such an object and
+    its objectives at zero are not recomputed.
     """
 
     __slots__ = ("n", "A_eq", "b_eq", "eq_off", "A_in", "lb", "ub", "in_off", "x_lb", "x_ub",
-                 "has_x", "names", "has_eq", "has_in", "_levels")
+                 "has_x", "names", "has_eq", "has_in", "_levels", "_f0")
 
     def __init__(self, n, A_eq, b_eq, eq_off, A_in, lb, ub, in_off, x_lb, x_ub, has_x,
                  names=None, has_eq=None, has_in=None) -> None:
@@ -71,6 +74,8 @@ class PackedLevels(Sequence):
         self.has_eq = has_eq
         self.has_in = has_in
         self._levels: list[Level] | None = None
+        # the objectives at dx = 0 when the maker computed them (hlsp_model's packing)
+        self._f0: np.ndarray | None = None
 
     def _blocks(self) -> tuple[list, list]:
         e, i = self.eq_off.tolist(), self.in_off.tolist()
@@ -127,6 +132,8 @@ class PackedLevels(Sequence):
 
     def objectives_at_zero(self) -> np.ndarray:
         """Every level's objective at ``dx = 0`` (see :mod:`solver.level_model`)."""
+        if self._f0 is not None:
+            return self._f0.copy()
         if compiled_glue():
             return objectives_packed(*self.arrays(), _Z1, True)
         f = self._sums(self.b_eq * self.b_eq, self.eq_off)
@@ -220,18 +227,35 @@ class PackedResult(Result):
     access."""
 
     def __init__(self, packed: PackedLevels, fout: np.ndarray, iout: np.ndarray,
-                 elapsed: float, max_iter: int = 20, multipliers: bool = False) -> None:
-        L, n = len(packed), packed.n
-        m, s, so, v, vo, its, capped = warm_record(iout, L)
+                 elapsed: float, max_iter: int = 20, multipliers: bool = False,
+                 trust_region: tuple | None = None) -> None:
+        # trust_region = (radius, scale): the call prepended that level to ``packed``
+        # (solver.core.solve_packed_tick); the levels it solved are made on first need
+        n = packed.n
+        L = len(packed) + (trust_region is not None)
+        r = int(iout[-1])    # the warm-start record after the level lists (jit_nipm)
+        m, its, capped, n_s, n_v = iout[r:r + 5].tolist()
+        a = r + 5
+        s, so = iout[a:a + n_s], iout[a + n_s:a + n_s + m + 1]
+        a += n_s + m + 1
+        v, vo = iout[a:a + n_v], iout[a + n_v:a + n_v + m + 1]
         self.x = fout[:n]
         self.success = capped == 0
         self.status = "solved" if capped == 0 else "max_iter"
         self.iterations, self.time = its, elapsed
-        self.multipliers = _multipliers(packed, fout) if multipliers else None
         self._packed, self._fout, self._iout, self._max_iter = packed, fout, iout, max_iter
+        self._trust_region = trust_region
+        self.multipliers = _multipliers(self._solved(), fout) if multipliers else None
         self.warm_start = PackedWarmStart((m, s, so, v, vo))
         if capped == 0:
             self.message = f"solved {L} levels in {its} Newton iterations"
+
+    def _solved(self) -> PackedLevels:
+        """The levels the call solved (the trust-region level prepended, if it was)."""
+        if self._trust_region is not None:
+            self._packed = self._packed.with_trust_region(*self._trust_region)
+            self._trust_region = None
+        return self._packed
 
     def __getattr__(self, name):
         if name == "levels":
@@ -245,7 +269,7 @@ class PackedResult(Result):
         raise AttributeError(name)
 
     def _decode_levels(self) -> list[LevelResult]:
-        packed, fout, iout = self._packed, self._fout, self._iout
+        packed, fout, iout = self._solved(), self._fout, self._iout
         L, n = len(packed), packed.n
         ints = iout.tolist()
         eq_off, in_off, has_x = packed.eq_off.tolist(), packed.in_off.tolist(), packed.has_x

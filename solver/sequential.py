@@ -62,7 +62,7 @@ import numpy as np
 from .hierarchical_newton import Curvature, CurvatureWeights, HierarchicalNewton
 from .level import Level
 from .level_model import level_objectives_at, level_objectives_at_zero, predicted_objectives
-from .core import solve
+from .core import solve, solve_packed_tick
 from .jit_packed import scaled_max_abs
 from .packed import PackedLevels, compiled_glue, solve_packed_levels
 from .options import Options
@@ -444,17 +444,23 @@ def _solve_step(model, levels, own_curvature, nx, radius, method, options, f, wa
                 scale=None) -> _Step:
     """Solve the HLSP of ``model`` (with the trust region); predict by the Taylor model."""
     t0 = time.perf_counter()
+    f_pred = None
     if type(model) is PackedLevels:    # kept packed down to the compiled core
-        res = solve_packed_levels(model.with_trust_region(radius, scale), method, options,
-                                  warm_start)
+        if model is levels and compiled_glue():
+            # the trust region, the solve and the prediction in one compiled call
+            res, f_pred = solve_packed_tick(model, radius, scale, method, options,
+                                            warm_start)
+        else:
+            res = solve_packed_levels(model.with_trust_region(radius, scale), method,
+                                      options, warm_start)
     else:
         res = solve(with_trust_region(model, nx, radius, scale), method=method,
                     options=options, n=nx, warm_start=warm_start)
     dt = time.perf_counter() - t0
     dx = res.x
-    if type(levels) is PackedLevels and not own_curvature:
+    if f_pred is None and type(levels) is PackedLevels and not own_curvature:
         f_pred = levels.objectives_at(dx)
-    else:
+    elif f_pred is None:
         f_pred = predicted_objectives(levels, dx, own_curvature)
     if compiled_glue() and dx.dtype == np.float64 and dx.ndim == 1:
         step, finite = scaled_max_abs(dx, _ONE if scale is None else scale, scale is not None)

@@ -165,6 +165,59 @@ def test_solve_packed_levels_gives_the_result_of_solve(glue, u):
         assert compiled >= 1
 
 
+@pytest.mark.parametrize("u", POINTS)
+def test_tick_call_equals_the_trust_region_solve_and_the_prediction(u):
+    """``solver.core.solve_packed_tick`` (the controller's tick: trust region, solve and
+    prediction in one compiled call) gives, to the bit, the result of
+    ``solve_packed_levels(pk.with_trust_region(...))`` and ``pk.objectives_at(x)``; its
+    levels, warm-start record and multipliers too; and the packing's cached objectives at
+    zero are those computed from the arrays."""
+    from solver import core
+    if not packed_mod.compiled_glue():
+        pytest.skip("numba does not compile here (or HLSP_COMPILED=0)")
+    prob = arm()
+    scale = np.array([1.0, 0.5, 2.0])
+    for target in TARGETS:
+        pk = prob.linearize_packed(u, {"target": target})
+        assert pk._f0 is not None
+        f0 = pk.objectives_at_zero()
+        pk._f0 = None
+        assert np.array_equal(f0, pk.objectives_at_zero())
+        for radius, sc in ((0.4, None), (0.05, scale), (3.0, None)):
+            tr = pk.with_trust_region(radius, sc)
+            cold = solve(list(tr), n=prob.nx)
+            for ws in (None, cold.warm_start):
+                for opts in (Options(), Options(multipliers=True)):
+                    ref = solve_packed_levels(tr, options=opts, warm_start=ws)
+                    got, f_pred = core.solve_packed_tick(pk, radius, sc, options=opts,
+                                                         warm_start=ws)
+                    assert isinstance(got, PackedResult)
+                    assert np.array_equal(got.x, ref.x)
+                    assert np.array_equal(f_pred, pk.objectives_at(ref.x))
+                    assert (got.status, got.iterations) == (ref.status, ref.iterations)
+                    assert len(got.levels) == len(ref.levels) == len(pk) + 1
+                    for a, b in zip(got.levels, ref.levels):
+                        assert (a.name, a.status, a.method, a.f, a.n_remaining) == \
+                            (b.name, b.status, b.method, b.f, b.n_remaining)
+                        for name in ("active_eq", "active_in", "active_bounds",
+                                     "eq_residual", "in_violation", "bound_violation"):
+                            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+                    for a, b in zip(got.warm_start._packed, ref.warm_start._packed):
+                        assert np.array_equal(a, b)
+                    if opts.multipliers:
+                        for a, b in zip(got.multipliers, ref.multipliers):
+                            assert (a is None) == (b is None)
+                            for part in ("eq", "inequality", "bounds") if a is not None else ():
+                                for x_, y_ in zip(getattr(a, part), getattr(b, part)):
+                                    assert np.array_equal(x_, y_)
+    # what the compiled call cannot take goes to the numpy solver, with the prediction
+    pk = prob.linearize_packed(POINTS[0], {"target": TARGETS[0]})
+    got, f_pred = core.solve_packed_tick(pk, 0.4, method="snf")
+    ref = solve(list(pk.with_trust_region(0.4)), method="snf", n=prob.nx)
+    assert not isinstance(got, PackedResult) and np.array_equal(got.x, ref.x)
+    assert np.array_equal(f_pred, pk.objectives_at(got.x))
+
+
 def test_packed_warm_start_lists_match_its_arrays():
     s = np.array([3, 5, 7, 9], np.int64)
     v = np.array([11], np.int64)
