@@ -35,11 +35,11 @@ tick, orientation error to the start's rotation; by pinocchio, after the first s
 both spend converging from 0.15 m off). Then splits the hlsp tick into
 
 * linearise (``ctrl.last.eval_time``: CasADi evaluation cut into packed levels,
-  ``solver.packed.PackedLevels``),
-* solve (``ctrl.last.solve_time``: trust-region level + the compiled solve,
-  ``solver.packed.solve_packed_levels``),
-* glue (the rest of ``ctrl.step``: objectives at ``dx = 0`` and at the step, radius rule,
-  ``StepInfo``, retraction, BLAS thread limit),
+  ``solver.packed.PackedLevels``, with their objectives at ``dx = 0``),
+* solve (``ctrl.last.solve_time``: one compiled call, ``solver.core.solve_packed_tick``:
+  the trust-region level, the solve and the objectives at the step),
+* glue (the rest of ``ctrl.step``: radius rule, ``StepInfo``, retraction, BLAS thread
+  limit),
 
 and times the pieces of each once more on recorded ticks (``replay``), so that a port knows
 where the time goes. Writes JSON and a PNG (per-tick times, hlsp's parts, tracking error).
@@ -220,12 +220,13 @@ def replay(prob, samples: list) -> dict:
     The tick keeps the linearisation packed (``solver.packed``); the list-of-``Level``
     pieces are timed too, for comparison."""
     from solver import solve
+    from solver.core import solve_packed_tick
     from solver.packed import solve_packed_levels
     from solver.sequential import with_trust_region
     from solver.threads import blas_thread_limit
 
     pieces: dict[str, list[float]] = {k: [] for k in (
-        "casadi_eval", "linearize_packed", "linearize", "objectives_at_zero",
+        "casadi_eval", "linearize_packed", "linearize", "objectives_at_zero", "tick_solve",
         "trust_region_level", "hlsp_solve_warm_packed", "hlsp_solve_warm", "hlsp_solve_cold",
         "objectives_at_step", "retract", "thread_limit")}
     dx = np.zeros(prob.nx)
@@ -238,6 +239,8 @@ def replay(prob, samples: list) -> dict:
         pieces["linearize_packed"].append(time_median(lambda: prob.linearize_packed(u, params)))
         pieces["linearize"].append(time_median(lambda: prob.linearize(u, params)))
         pieces["objectives_at_zero"].append(time_median(packed.objectives_at_zero))
+        pieces["tick_solve"].append(
+            time_median(lambda: solve_packed_tick(packed, radius, warm_start=guess)))
         pieces["trust_region_level"].append(time_median(lambda: packed.with_trust_region(radius)))
         pieces["hlsp_solve_warm_packed"].append(
             time_median(lambda: solve_packed_levels(with_tr, warm_start=guess)))
@@ -441,7 +444,7 @@ def main(argv=None) -> None:
           f"iterations per tick, max {h['max_iterations']})")
     tick = h["median_tick_ms"]
     for part, what in (("linearise", "eval_time: CasADi + packed levels"),
-                       ("solve", "solve_time: trust region + the compiled solve"),
+                       ("solve", "solve_time: trust region, solve and prediction"),
                        ("glue", "the rest of ctrl.step")):
         ms = h[f"median_{part}_ms"]
         print(f"  {part:10s} {ms:7.3f}  {100 * ms / tick:4.0f} %   ({what})")
@@ -449,12 +452,13 @@ def main(argv=None) -> None:
         "casadi_eval": "linearise: prob.evaluate (CasADi buffer call)",
         "linearize_packed": "linearise: prob.linearize_packed (as in the tick)",
         "linearize": "  (prob.linearize: evaluate + Level objects)",
-        "trust_region_level": "solve: PackedLevels.with_trust_region (level 0)",
-        "hlsp_solve_warm_packed": "solve: solve_packed_levels warm (as in the tick)",
+        "objectives_at_zero": "linearise: objectives at dx = 0 (kept from the packing)",
+        "tick_solve": "solve: solve_packed_tick (as in the tick: one call)",
+        "trust_region_level": "  (PackedLevels.with_trust_region: level 0)",
+        "hlsp_solve_warm_packed": "  (solve_packed_levels warm, on those levels)",
         "hlsp_solve_warm": "  (solver.solve warm-started, on Level objects)",
         "hlsp_solve_cold": "  (solver.solve cold, no warm start)",
-        "objectives_at_zero": "glue: objectives at dx = 0",
-        "objectives_at_step": "glue: objectives at the step (prediction)",
+        "objectives_at_step": "  (objectives at the step: the prediction)",
         "retract": "glue: prob.integrate (retraction)",
         "thread_limit": "glue: BLAS thread limit enter + exit"}
     if pieces:

@@ -225,12 +225,22 @@ def solve_packed_tick(packed: PackedLevels, radius: float, scale: np.ndarray | N
                     packed.n, warm_start)
         return res, packed.objectives_at(res.x)
     t0 = time.perf_counter()
-    half = np.full(packed.n, float(radius)) if scale is None else radius * scale
+    if scale is not None:
+        half = radius * scale
+    else:   # the same box as the last tick's (the call only reads it)
+        half = _HALF.get((packed.n, radius))
+        if half is None:
+            if len(_HALF) > 8:
+                _HALF.clear()
+            half = _HALF[packed.n, radius] = np.full(packed.n, float(radius))
     res, f_pred = _call_compiled(packed, method, options, warm_start, None, t0, half,
                                  (radius, scale))
     if f_pred is None:   # the numpy solver took it
         f_pred = packed.objectives_at(res.x)
     return res, f_pred
+
+
+_HALF: dict = {}   # (n, radius): the trust region's half widths, without a scale
 
 
 def _solve_compiled(packed: PackedLevels, method, options, warm_start, levels, t0) -> Result:

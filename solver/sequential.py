@@ -599,7 +599,8 @@ class Controller:
                              hlsp_iterations=st.res.iterations, hlsp_status=st.res.status,
                              eval_time=t_eval + t_curv, solve_time=st.time, ratio=ratio,
                              accepted=True, hlsp=st.res, warm_start=guess,
-                             newton_levels=tuple(sorted(used)), curvature_time=t_curv,
+                             newton_levels=tuple(sorted(used)) if used else (),
+                             curvature_time=t_curv,
                              ratio_skipped=skipped)
         if not st.finite:  # pragma: no cover - the solver never returns NaN
             raise FloatingPointError("HLSP step is not finite")
