@@ -484,7 +484,7 @@ def simulate_stretch(wb: WholeBodyController, steps: int, stretch_start: int,
     excess = np.zeros(steps)
     finite = True
     with single_blas_thread():
-        wb.prob.linearize(u, wb.parameters(q, v, right_hand_ref=hold))  # warm-up, not a tick
+        wb.prob.linearize_packed(u, wb.parameters(q, v, right_hand_ref=hold))  # warm-up, not a tick
         for k in range(steps):
             t_start = time.perf_counter()
             params = wb.parameters(q, v)

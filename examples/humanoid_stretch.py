@@ -112,7 +112,7 @@ def main(argv=None) -> int:
     radius = np.zeros(args.steps)
     with single_blas_thread():
         # warm-up (first calls into LAPACK, buffers): not a control tick
-        prob.linearize(u, {"q_now": u})
+        prob.linearize_packed(u, {"q_now": u})  # the packing the ticks use
         for k in range(args.steps):
             t_start = time.perf_counter()
             u_next = ctrl.step(u, {"q_now": u})

@@ -144,7 +144,7 @@ def run_ours(prob, robot, q_ready, checker, steps, radius, warm_start) -> dict:
     log = {"self": [], "ball": [], "hand": [], "hand_xyz": [], "step_ms": [], "iterations": [],
            "shortfall": [], "eval_ms": [], "solve_ms": []}
     with single_blas_thread():
-        prob.linearize(u, {"ball": ball_centre(DT)})      # warm-up, not a tick
+        prob.linearize_packed(u, {"ball": ball_centre(DT)})      # warm-up, not a tick
         for k in range(steps):
             t_next = (k + 1) * DT
             params = {"ball": ball_centre(t_next)}
