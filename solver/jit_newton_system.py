@@ -22,7 +22,7 @@ import numpy as np
 
 from .jit import njit
 from .blas import gram, mv
-from .jit_nullspace import qr_rank
+from .jit_nullspace import apply_q_inplace, qr_rank
 from . import lapack
 
 NF, LS = 0, 1
@@ -130,7 +130,7 @@ def solve(form, E, A, At, Et, fac, r_eq, q):
     c[:me] = r_eq
     for i in range(mi):
         c[me + i] = q[i] / v[i]
-    lapack.ormqr_inplace(F, m, tau, c, True, 64)
+    apply_q_inplace(F, m, tau, c, True)
     lapack.trtrs_upper_inplace(F, m, r, c)       # R = qr[:r, :r], read in place
     for i in range(r):
         dz[perm[i]] = c[i]

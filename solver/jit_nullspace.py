@@ -33,6 +33,46 @@ def upper_solve(R, b, trans):
 
 
 @njit
+def apply_q_inplace(cols, m, tau, c, transpose):
+    """``c = Q^T c`` (``transpose``) or ``c = Q c`` in place for one vector ``c`` (m,), ``Q``
+    the product of the Householder reflectors of a QR in LAPACK's compact form: ``cols``
+    (k, m) in C order holds column ``i`` of the Fortran factor in ``cols[i]`` (the vector
+    of reflector ``i`` below the diagonal, its first entry 1 implied), ``tau`` its k
+    scalars.
+
+    The reflectors are applied one by one as loops (``dorm2r``'s arithmetic). For one
+    vector this is about 3x faster than ``dormqr``, which makes two BLAS calls of one
+    column per reflector (measured at 38 x 8 to 120 x 74; for a matrix ``c`` LAPACK's
+    calls win, and :func:`solver.lapack.ormqr` stays). The sums run in another order than
+    ``dgemv``'s: results differ from LAPACK's in the last bits.
+    """
+    k = tau.shape[0]
+    for step in range(k):
+        i = step if transpose else k - 1 - step
+        t_i = tau[i]
+        if t_i == 0.0:
+            continue
+        v = cols[i]
+        s = c[i]
+        for t in range(i + 1, m):
+            s += v[t] * c[t]
+        s *= t_i
+        c[i] -= s
+        for t in range(i + 1, m):
+            c[t] -= s * v[t]
+
+
+@njit
+def apply_q(qr, tau, c, transpose):
+    """``Q^T c`` (``transpose``) or ``Q c`` as a new array, for one vector ``c``, with the
+    factor ``qr`` (m, n), Fortran order, of :func:`solver.lapack.geqp3` (see
+    :func:`apply_q_inplace`)."""
+    out = c.copy()
+    apply_q_inplace(qr.T, qr.shape[0], tau, out, transpose)
+    return out
+
+
+@njit
 def lstsq_min_norm(M, b, rank_tol):
     """Minimum-norm least squares ``M y ~ b`` (see :func:`solver.nullspace.lstsq_min_norm`)."""
     m, k = M.shape
@@ -52,8 +92,7 @@ def lstsq_min_norm(M, b, rank_tol):
                 for i in range(m):
                     rhs[i] = b[perm[i]] / norms[perm[i]]
                 u[:m] = upper_solve(qr[:m, :m], rhs, True)
-                y, info = lapack.ormqr(qr, tau, u, False)
-                return y
+                return apply_q(qr, tau, u, False)
     x, rank, info = lapack.lstsq_gelsy(M, b, rank_tol)
     return x
 
@@ -163,5 +202,5 @@ def solve_transposed(AN, row_norms_in, rank_tol, v):
         for i in range(r):
             rhs[i] = v[perm[i]]
         mu[:r] = upper_solve(np.ascontiguousarray(qr[:r, :r]), rhs, True)
-        mu, info = lapack.ormqr(qr, tau, mu, False)
+        mu = apply_q(qr, tau, mu, False)
     return keep, mu / scale

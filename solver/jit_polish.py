@@ -14,7 +14,7 @@ import numpy as np
 from .jit import njit
 from .blas import mv
 from . import lapack
-from .jit_nullspace import (lstsq_min_norm, lstsq_min_norm_at_scale, qr_rank, row_norms,
+from .jit_nullspace import (apply_q, lstsq_min_norm, lstsq_min_norm_at_scale, qr_rank, row_norms,
                             upper_solve, widest_column)
 
 
@@ -70,14 +70,13 @@ def guessed_step(qr, tau, rank, rows, d, O, o, c, rank_tol, scale):
         Wt, info = lapack.ormqr(qr, tau, np.ascontiguousarray(O.T), True)   # (O Q)^T
         rhs = -(o + np.ascontiguousarray(Wt[:r].T) @ py[:r])
         py[r:] = lstsq_min_norm_at_scale(np.ascontiguousarray(Wt[r:].T), rhs, rank_tol, scale)
-    out, info = lapack.ormqr(qr, tau, py, False)
-    return out
+    return apply_q(qr, tau, py, False)
 
 
 @njit
 def guessed_multipliers(qr, tau, rank, d, grad):
     r = rank
-    qtg, info = lapack.ormqr(qr, tau, grad, True)
+    qtg = apply_q(qr, tau, grad, True)
     return d * upper_solve(np.ascontiguousarray(qr[:r, :r]), qtg[:r], False)
 
 

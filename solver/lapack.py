@@ -638,19 +638,6 @@ def geqp3_inplace(buf, m, n, jpvt, tau, lwork):
 
 
 @njit
-def ormqr_inplace(qr_buf, m, tau, c, transpose, lwork):
-    """``Q^T c`` (``transpose``) or ``Q c`` in place, one vector ``c`` (m,), from the left
-    (``dormqr("L", ...)``, as scipy's f2py call with one column), ``qr_buf`` as left by
-    :func:`geqp3_inplace` (leading dimension ``m``). Returns ``info``."""
-    k = tau.shape[0]
-    if k == 0 or m == 0:
-        return 0
-    work = np.empty(max(lwork, 1))
-    return _dormqr(_L, _T if transpose else _N, m, 1, k, qr_buf, m, tau, c, m, work,
-                   max(lwork, 1))
-
-
-@njit
 def trtrs_upper_inplace(qr_buf, lda, r, b):
     """``R y = b`` for the leading ``r x r`` upper triangle ``R`` of the Fortran matrix in
     ``qr_buf`` (leading dimension ``lda``); ``b[:r]`` overwritten (``dtrtrs("U", "N")``)."""
