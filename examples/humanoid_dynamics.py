@@ -331,6 +331,16 @@ class WholeBodyController:
         self._params = params
         return self.ctrl.step(u)
 
+    def warm_up(self, u: np.ndarray, params: dict) -> float:
+        """One tick at ``u`` that the controller forgets (its one-off costs paid before the
+        loop: see ``solver.sequential.Controller.warm_up``); returns its wall time (s)."""
+        saved = self._params, self._levels
+        self._params = params
+        try:
+            return self.ctrl.warm_up(u)
+        finally:
+            self._params, self._levels = saved
+
     def solved_hlsp(self) -> list[Level]:
         """The HLSP of the last step as the solver saw it (trust region merged in)."""
         return with_trust_region(self._levels, self.prob.nx, self.ctrl.last.radius)
@@ -484,7 +494,7 @@ def simulate_stretch(wb: WholeBodyController, steps: int, stretch_start: int,
     excess = np.zeros(steps)
     finite = True
     with single_blas_thread():
-        wb.prob.linearize_packed(u, wb.parameters(q, v, right_hand_ref=hold))  # warm-up, not a tick
+        wb.warm_up(u, wb.parameters(q, v, right_hand_ref=hold))  # not a tick: forgotten
         for k in range(steps):
             t_start = time.perf_counter()
             params = wb.parameters(q, v)

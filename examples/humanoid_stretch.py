@@ -111,8 +111,9 @@ def main(argv=None) -> int:
     hand_dist[0] = np.linalg.norm(hum.placement(u, hum.right_hand).translation - goal)
     radius = np.zeros(args.steps)
     with single_blas_thread():
-        # warm-up (first calls into LAPACK, buffers): not a control tick
-        prob.linearize_packed(u, {"q_now": u})  # the packing the ticks use
+        # one tick the controller forgets: the compiled core's load from its cache and
+        # the first calls into LAPACK and CasADi are paid before the loop, not in tick 0
+        ctrl.warm_up(u, {"q_now": u})
         for k in range(args.steps):
             t_start = time.perf_counter()
             u_next = ctrl.step(u, {"q_now": u})

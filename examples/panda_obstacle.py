@@ -144,7 +144,7 @@ def run_ours(prob, robot, q_ready, checker, steps, radius, warm_start) -> dict:
     log = {"self": [], "ball": [], "hand": [], "hand_xyz": [], "step_ms": [], "iterations": [],
            "shortfall": [], "eval_ms": [], "solve_ms": []}
     with single_blas_thread():
-        prob.linearize_packed(u, {"ball": ball_centre(DT)})      # warm-up, not a tick
+        ctrl.warm_up(u, {"ball": ball_centre(DT)})      # not a tick: forgotten
         for k in range(steps):
             t_next = (k + 1) * DT
             params = {"ball": ball_centre(t_next)}

@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     window = range(args.push_tick, min(steps, args.push_tick + args.push_ticks + 20))
     finite = True
     with single_blas_thread():
-        wb.prob.linearize_packed(u, wb.parameters(q, v, com_ref=c0))  # warm-up, not a tick
+        wb.warm_up(u, wb.parameters(q, v, com_ref=c0))  # not a tick: forgotten
         for k in range(steps):
             s = smoothstep((k - args.lower_ticks[0]) / max(args.lower_ticks[1] - args.lower_ticks[0], 1))
             c_ref = c0 + np.array([0.0, 0.0, -args.drop * s])

@@ -30,6 +30,7 @@ Both run with one BLAS thread (see :mod:`solver.threads`).
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import Any, Mapping
 
 import numpy as np
@@ -222,6 +223,34 @@ class HierarchyController:
         """Forget the previous step (radius back to its initial value)."""
         self._inner.reset()
         self._previous = None
+
+    def warm_up(self, u: Any, params: Mapping[str, Any] | None = None) -> float:
+        """Run one tick at ``u`` with ``params`` and forget it (see
+        :meth:`solver.sequential.Controller.warm_up`): the compiled core's load from its
+        cache (0.2-0.3 s once per process) and the first evaluations happen now, not in
+        the first control tick. The controller's state is left as it was.
+
+        Parameters
+        ----------
+        u : array_like
+            A stacked unknown (size ``problem.nu``), e.g. the initial one.
+        params : dict, optional
+            Parameter values, as for :meth:`step`.
+
+        Returns
+        -------
+        float
+            The wall time of that tick (s).
+        """
+        saved = (self._params, self._stacked, self._previous)
+        state = self._inner._state()
+        t0 = time.perf_counter()
+        try:
+            self.step(u, params)
+        finally:
+            self._params, self._stacked, self._previous = saved
+            self._inner._restore(state)
+        return time.perf_counter() - t0
 
     def step(self, u: Any, params: Mapping[str, Any] | None = None) -> np.ndarray:
         """Linearise at ``u`` with ``params``, solve one HLSP, return the next ``u``.

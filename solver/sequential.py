@@ -542,6 +542,44 @@ class Controller:
         if self.newton is not None:
             self.newton.reset()
 
+    def _state(self) -> tuple:
+        """What a step changes (for :meth:`warm_up`)."""
+        newton = None if self.newton is None else (list(self.newton.newton), self.newton._built)
+        return self.radius, self.last, self._pending, newton
+
+    def _restore(self, state: tuple) -> None:
+        self.radius, self.last, self._pending, newton = state
+        if newton is not None:
+            self.newton.newton, self.newton._built = list(newton[0]), newton[1]
+
+    def warm_up(self, u: np.ndarray) -> float:
+        """Run one tick at ``u`` and forget it: the first step's one-off costs paid now.
+
+        The first tick of a process pays for loading the compiled core from its cache
+        (about 0.2-0.3 s, once per process; the first compile, once per machine, takes
+        minutes) and for the first calls into LAPACK and the model's functions; call this
+        before the control loop starts. The controller's state (radius, last step,
+        warm start) is left as it was: the next :meth:`step` is the one it would have
+        been without this call.
+
+        Parameters
+        ----------
+        u : numpy.ndarray
+            A point to linearise at (e.g. the initial one).
+
+        Returns
+        -------
+        float
+            The wall time of that tick (s).
+        """
+        state = self._state()
+        t0 = time.perf_counter()
+        try:
+            self.step(u)
+        finally:
+            self._restore(state)
+        return time.perf_counter() - t0
+
     @limit_blas_threads
     def step(self, u: np.ndarray, previous_model_objectives: np.ndarray | None = None,
              model_changed: bool = False) -> np.ndarray:

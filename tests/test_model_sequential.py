@@ -77,6 +77,28 @@ def test_controller_steps_and_keeps_diagnostics():
     np.testing.assert_allclose(arm_objectives(q_cold), arm_objectives(q), rtol=1e-6, atol=1e-9)
 
 
+@pytest.mark.parametrize("second_order", [False, True])
+def test_warm_up_leaves_the_controller_as_it_was(second_order):
+    """A warm-up tick (before the loop, or in the middle of it at another point and
+    with other parameters) changes nothing the next ticks see: the same steps, radii and
+    warm starts as a controller that never warmed up."""
+    prob = planar_arm()
+    tr = hm.TrustRegion(radius=0.05, max_radius=0.5)   # an adapting radius: state matters
+    a = prob.controller(trust_region=tr, second_order=second_order)
+    b = prob.controller(trust_region=tr, second_order=second_order)
+    t = a.warm_up(STARTS[1], {"target": [0.3, 1.2], "h_max": 2.0})
+    assert t > 0 and a.last is None and a.radius == b.radius
+    qa = qb = STARTS[0].copy()
+    for k in range(12):
+        if k == 5:
+            a.warm_up(STARTS[1], {"target": [0.3, 1.2], "h_max": 2.0})
+        qa, qb = a.step(qa, PARAMS), b.step(qb, PARAMS)
+        assert np.array_equal(qa, qb), k
+        assert a.last.radius == b.last.radius and a.last.ratio == b.last.ratio, k
+        assert a.last.hlsp_iterations == b.last.hlsp_iterations, k
+    assert a.last.radius != 0.05   # the radius did adapt in this run
+
+
 def test_infeasible_level1_inequalities_front_end():
     prob = planar_arm(contradictory_level1=True)
     res = prob.solve(STARTS[0], {"target": TARGET, "h_max": 10.0}, max_iter=300, tol=1e-10,
