@@ -66,6 +66,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Sequence  # noqa: E402
 
 import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
@@ -322,8 +323,10 @@ class WholeBodyController:
         mag = np.abs(tau[act])
         return int(np.sum(mag >= 0.999 * lim)), float(np.max(mag - lim, initial=0.0))
 
-    def _linearize(self, u: np.ndarray) -> list[Level]:
-        self._levels = self.prob.linearize(u, self._params)
+    def _linearize(self, u: np.ndarray) -> Sequence[Level]:
+        # packed (solver.packed.PackedLevels, a sequence of the same levels): the tick's
+        # solve is then one compiled call (solver.core.solve_packed_tick)
+        self._levels = self.prob.linearize_packed(u, self._params)
         return self._levels
 
     def step(self, u: np.ndarray, params: dict) -> np.ndarray:
