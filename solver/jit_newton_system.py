@@ -22,7 +22,7 @@ import numpy as np
 
 from .jit import njit
 from .blas import gram, mv
-from .jit_nullspace import apply_q_inplace, qr_rank
+from .jit_nullspace import apply_q_inplace, qr_rank, upper_solve_inplace
 from . import lapack
 
 NF, LS = 0, 1
@@ -117,7 +117,10 @@ def solve(form, E, A, At, Et, fac, r_eq, q):
             rhs += mv(Et, r_eq)
         for i in range(nr):
             rhs[i] *= v[i]
-        lapack.potrs_upper(F, rhs)
+        # dpotrs's two triangular solves with U = F^T (potrf_upper's factor of the
+        # C-order F), as loops (see upper_solve_inplace)
+        upper_solve_inplace(F.T, nr, rhs, True)
+        upper_solve_inplace(F.T, nr, rhs, False)
         for i in range(nr):
             rhs[i] = -(rhs[i] * v[i])
         return rhs
@@ -131,7 +134,7 @@ def solve(form, E, A, At, Et, fac, r_eq, q):
     for i in range(mi):
         c[me + i] = q[i] / v[i]
     apply_q_inplace(F, m, tau, c, True)
-    lapack.trtrs_upper_inplace(F, m, r, c)       # R = qr[:r, :r], read in place
+    upper_solve_inplace(F.T, r, c, False)        # R = qr[:r, :r], read in place
     for i in range(r):
         dz[perm[i]] = c[i]
     return -dz

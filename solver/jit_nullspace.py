@@ -26,6 +26,40 @@ def row_norms(M):
     return out
 
 
+@njit(fastmath={"reassoc"})   # the sums vectorised
+def upper_solve_inplace(R, r, b, trans):
+    """``b[:r] = R^{-1} b[:r]`` (``R^{-T}`` with ``trans``) in place, ``R`` the leading
+    ``r x r`` upper triangle of a matrix of any layout (read by columns: Fortran order
+    is the fast one), its diagonal nonzero.
+
+    Loops, not ``dtrtrs`` / ``dpotrs``: for one vector at these sizes (n <= 74) the
+    LAPACK call costs more than the arithmetic (2-4x at n = 3..40, a scratch
+    micro-benchmark), and the factor is read in place (no C-order copy of the block).
+    """
+    if trans:
+        for i in range(r):
+            s = b[i]
+            for j in range(i):
+                s -= R[j, i] * b[j]
+            b[i] = s / R[i, i]
+    else:
+        for i in range(r - 1, -1, -1):
+            b[i] /= R[i, i]
+            bi = b[i]
+            for k in range(i):
+                b[k] -= R[k, i] * bi
+
+
+@njit
+def upper_solve_vec(R, r, b, trans):
+    """:func:`upper_solve_inplace` on a copy of ``b[:r]``."""
+    y = np.empty(r)
+    for i in range(r):
+        y[i] = b[i]
+    upper_solve_inplace(R, r, y, trans)
+    return y
+
+
 @njit
 def upper_solve(R, b, trans):
     """``R y = b`` (``R^T y = b`` with ``trans``), ``R`` upper triangular (dtrtrs)."""
@@ -92,7 +126,7 @@ def lstsq_min_norm(M, b, rank_tol):
                 rhs = np.empty(m)
                 for i in range(m):
                     rhs[i] = b[perm[i]] / norms[perm[i]]
-                u[:m] = upper_solve(qr[:m, :m], rhs, True)
+                u[:m] = upper_solve_vec(qr, m, rhs, True)
                 return apply_q(qr, tau, u, False)
     x, rank, info = lapack.lstsq_gelsy(M, b, rank_tol)
     return x
@@ -202,6 +236,6 @@ def solve_transposed(AN, row_norms_in, rank_tol, v):
         rhs = np.empty(r)
         for i in range(r):
             rhs[i] = v[perm[i]]
-        mu[:r] = upper_solve(np.ascontiguousarray(qr[:r, :r]), rhs, True)
+        mu[:r] = upper_solve_vec(qr, r, rhs, True)
         mu = apply_q(qr, tau, mu, False)
     return keep, mu / scale

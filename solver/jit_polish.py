@@ -15,7 +15,7 @@ from .jit import njit
 from .blas import mv
 from . import lapack
 from .jit_nullspace import (apply_q, lstsq_min_norm, lstsq_min_norm_at_scale, qr_rank, row_norms,
-                            upper_solve, widest_column)
+                            upper_solve_vec, widest_column)
 
 
 @njit
@@ -65,7 +65,7 @@ def guessed_step(qr, tau, rank, rows, d, O, o, c, rank_tol, scale):
         rhs = np.empty(r)
         for i in range(r):
             rhs[i] = d[i] * c[rows[i]]
-        py[:r] = upper_solve(np.ascontiguousarray(qr[:r, :r]), rhs, True)
+        py[:r] = upper_solve_vec(qr, r, rhs, True)
     if O.shape[0] and nv > r:
         Wt, info = lapack.ormqr(qr, tau, np.ascontiguousarray(O.T), True)   # (O Q)^T
         rhs = -(o + np.ascontiguousarray(Wt[:r].T) @ py[:r])
@@ -77,7 +77,7 @@ def guessed_step(qr, tau, rank, rows, d, O, o, c, rank_tol, scale):
 def guessed_multipliers(qr, tau, rank, d, grad):
     r = rank
     qtg = apply_q(qr, tau, grad, True)
-    return d * upper_solve(np.ascontiguousarray(qr[:r, :r]), qtg[:r], False)
+    return d * upper_solve_vec(qr, r, qtg, False)
 
 
 @njit

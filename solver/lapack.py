@@ -616,15 +616,6 @@ def potrf_upper(a):
 
 
 @njit
-def potrs_upper(a, b):
-    """``dpotrs`` upper with the factor of :func:`potrf_upper`; ``b`` (n,) overwritten."""
-    n = a.shape[0]
-    if n == 0:
-        return 0
-    return _dpotrs(_U, n, 1, a, n, b, n)
-
-
-@njit
 def geqp3_inplace(buf, m, n, jpvt, tau, lwork):
     """``dgeqp3`` of the Fortran ``m x n`` matrix held in the C-order ``buf`` (n, m), with
     the workspace size ``lwork`` given (``jpvt`` int32 (n,), zero on entry; ``tau``
@@ -635,12 +626,3 @@ def geqp3_inplace(buf, m, n, jpvt, tau, lwork):
         return 0
     work = np.empty(max(lwork, 3 * n + 1))
     return _dgeqp3(m, n, buf, m, jpvt, tau, work, max(lwork, 3 * n + 1))
-
-
-@njit
-def trtrs_upper_inplace(qr_buf, lda, r, b):
-    """``R y = b`` for the leading ``r x r`` upper triangle ``R`` of the Fortran matrix in
-    ``qr_buf`` (leading dimension ``lda``); ``b[:r]`` overwritten (``dtrtrs("U", "N")``)."""
-    if r == 0:
-        return 0
-    return _dtrtrs(_U, _N, _N, r, 1, qr_buf, lda, b, max(r, 1))

@@ -9,10 +9,12 @@ sets, and the warm-start record. A count checks that the compiled path did finis
 them (a path that always fell back would pass the comparison).
 
 Tolerance: ``x`` to ``1e-9 (1 + |x|)``, ``f`` to ``1e-9`` relative. The Newton iterations
-run the same LAPACK calls as the numpy forms, but the products around them go through
-numba's BLAS calls (``gemm`` where numpy takes ``syrk``, other kernels for ``A.T @ v``)
-and numba's summation order: rounding-level differences that the iterations carry to
-about ``1e-13`` (worst on the case set). Where ``x`` is not unique (a level leaves
+factorise by the same LAPACK calls as the numpy forms, but the products around them go
+through numba's BLAS calls (``gemm`` where numpy takes ``syrk``, other kernels for
+``A.T @ v``), numba's summation order, and loops where LAPACK's calls cost more than their
+arithmetic (``Q`` or ``R^{-1}`` times one vector: ``solver.jit_nullspace.apply_q``,
+``upper_solve_inplace``): rounding-level differences that the iterations carry to about
+``1e-13`` (worst on the case set). Where ``x`` is not unique (a level leaves
 directions that no lower level fixes, and the regularised normal equations pick one by
 rounding: ``a_eq_*`` with nf, ``1e-4``), the reference's own forms disagree as much; there
 only the objectives and the active sets are compared.
@@ -221,6 +223,39 @@ def test_switched_off_is_the_numpy_solver():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120, env=env, cwd=str(ROOT))
     assert proc.returncode == 0 and "off ok" in proc.stdout, proc.stderr[-3000:]
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (7, 3), (12, 5), (5, 12), (38, 20), (120, 74)])
+def test_q_and_triangular_loops_match_lapack(shape):
+    """solver.jit_nullspace's loops for one vector against scipy: ``Q c`` and ``Q^T c``
+    with the reflectors of ``solver.lapack.geqp3``, and ``R^{-1} b``, ``R^{-T} b`` with its
+    triangle read in place (Fortran) and from a C-order copy; inputs left unchanged."""
+    import scipy.linalg as sl
+    from solver import jit_nullspace, lapack
+    g = np.random.default_rng(3)
+    a = g.standard_normal(shape)
+    qr, tau, perm, info = lapack.geqp3(a)
+    q = sl.qr(a, pivoting=True, mode="full")[0]
+    for _ in range(3):
+        c = g.standard_normal(shape[0])
+        c0 = c.copy()
+        for transpose, op in ((False, q), (True, q.T)):
+            out = jit_nullspace.apply_q(qr, tau, c, transpose)
+            np.testing.assert_allclose(out, op @ c, rtol=0, atol=1e-12 * np.abs(c).sum())
+        assert np.array_equal(c, c0)
+        r = min(shape)
+        R = np.triu(qr[:r, :r])
+        b = g.standard_normal(r + 2)     # only b[:r] is read
+        b0 = b.copy()
+        for trans in (False, True):
+            exact = sl.solve_triangular(R, b[:r], lower=False, trans=1 if trans else 0)
+            for factor in (qr, np.ascontiguousarray(qr)):
+                y = jit_nullspace.upper_solve_vec(factor, r, b, trans)
+                np.testing.assert_allclose(y, exact, rtol=1e-10, atol=1e-12)
+            v = b[:r].copy()
+            jit_nullspace.upper_solve_inplace(qr, r, v, trans)
+            np.testing.assert_allclose(v, exact, rtol=1e-10, atol=1e-12)
+        assert np.array_equal(b, b0)
 
 
 def test_times_basis_is_the_product_and_the_twins_agree_bitwise():
