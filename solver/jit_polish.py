@@ -162,29 +162,66 @@ def _on_bound(r, r0, feas_tol, S):
     return on
 
 
+# The products of absolute values below (tolerances and the refinement's gradient terms)
+# are loops over the rows: no |M| or transposed copy per round (each was an allocation
+# the size of the level's rows), sums reassociated (vectorised).
+
+@njit(fastmath={"reassoc"})
+def _add_transposed(out, M, v, absolute):
+    """``out += M^T v`` (``|M|^T |v|`` with ``absolute``), row by row."""
+    for i in range(M.shape[0]):
+        vi = abs(v[i]) if absolute else v[i]
+        for j in range(M.shape[1]):
+            out[j] += (abs(M[i, j]) if absolute else M[i, j]) * vi
+
+
+@njit(fastmath={"reassoc"})
+def _abs_normal_max(M, az, c):
+    """``max_j (|M|^T (|M| az + |c|))_j`` (0 without columns; NaN entries ignored, as
+    ``max`` of Python's treats them after a number)."""
+    v = np.zeros(M.shape[1])
+    for i in range(M.shape[0]):
+        t = 0.0
+        for k in range(M.shape[1]):
+            t += abs(M[i, k]) * az[k]
+        t += abs(c[i])
+        for j in range(M.shape[1]):
+            v[j] += abs(M[i, j]) * t
+    out = 0.0
+    for j in range(v.size):
+        if v[j] > out:
+            out = v[j]
+    return out
+
+
 @njit
-def _rounding(absE, absET, r_eq0, AV, r0V, z):
-    """:func:`solver.polish._rounding`: rounding level of the one-sided gradient
-    (``absE = |E|`` and its transpose in C order given)."""
+def _rounding(E, r_eq0, AV, r0V, z):
+    """:func:`solver.polish._rounding`: rounding level of the one-sided gradient."""
     az = np.abs(z)
     out = 0.0
-    if absE.shape[0]:
-        v = mv(absET, mv(absE, az) + np.abs(r_eq0))
-        out = max(out, v.max() if v.size else 0.0)
+    if E.shape[0]:
+        out = max(out, _abs_normal_max(E, az, r_eq0))
     if AV.shape[0]:
-        aM = np.abs(AV)
-        v = mv(np.ascontiguousarray(aM.T), mv(aM, az) + np.abs(r0V))
-        out = max(out, v.max() if v.size else 0.0)
+        out = max(out, _abs_normal_max(AV, az, r0V))
     return STAT_ROUNDING * out
 
 
-@njit
+@njit(fastmath={"reassoc"})
 def _far_from_start(A, r0, z):
-    """:func:`solver.polish._far_from_start`."""
+    """:func:`solver.polish._far_from_start` (False where a product is NaN, as the
+    comparison of numpy's NaN maximum is)."""
     if A.shape[0] == 0:
         return False
-    v = mv(np.abs(A), np.abs(z))
-    return v.max() > FAR_FROM_START * (1.0 + max_nan(r0, r0, True))
+    big = -np.inf
+    for i in range(A.shape[0]):
+        s = 0.0
+        for j in range(A.shape[1]):
+            s += abs(A[i, j]) * abs(z[j])
+        if np.isnan(s):
+            return False
+        if s > big:
+            big = s
+    return big > FAR_FROM_START * (1.0 + max_nan(r0, r0, True))
 
 
 @njit
@@ -261,9 +298,7 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
         sat &= r_cur <= feas_tol
     a_norm = row_norms(A)
     Ec = np.ascontiguousarray(E)
-    EcT = np.ascontiguousarray(Ec.T)           # the gradient's and its terms' matrices
-    absEc = np.abs(Ec)
-    absEcT = np.ascontiguousarray(absEc.T)
+    EcT = np.ascontiguousarray(Ec.T)           # the gradient's matrix
     # saturated rows a step pushed past their bound: enforced first since (polish.py)
     first = np.zeros(mi)
     has_first = False
@@ -351,7 +386,7 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
         if me:
             grad += mv(EcT, r_eq)
         if V.size:
-            grad += mv(np.ascontiguousarray(AV.T), rV)
+            _add_transposed(grad, AV, rV, False)
         mult = np.zeros(S.size)
         on = _on_bound(r, r0, feas_tol, S)
         if have_rows and grank:
@@ -384,17 +419,21 @@ def _polish_rounds(E, r_eq0, A, r0, n_elastic, row_scale, z0, w, lam, has_guess,
             lam_S = np.zeros(S.size)
             lam_S[np.nonzero(on)[0]] = sol
         lam_S = np.maximum(lam_S, 0.0)
-        AS = gather_rows(A, S)
-        stat = grad - mv(np.ascontiguousarray(AS.T), lam_S) if S.size else grad.copy()
+        stat = grad.copy()
+        for t in range(S.size):          # grad - A_S^T lam_S, row by row
+            i = S[t]
+            lt = lam_S[t]
+            for j in range(nr):
+                stat[j] -= A[i, j] * lt
         stat_n = max_nan(stat, stat, True) if nr else 0.0
         terms = np.zeros(nr)
         if me:
-            terms += mv(absEcT, np.abs(r_eq))
+            _add_transposed(terms, Ec, r_eq, True)
         if V.size:
-            terms += mv(np.ascontiguousarray(np.abs(AV).T), np.abs(rV))
+            _add_transposed(terms, AV, rV, True)
         # the gradient's terms only, not the multipliers' (see polish.polish_level)
         tmax = terms.max() if nr else 0.0
-        rounding = _rounding(absEc, absEcT, r_eq0, AV, r0[V], z)
+        rounding = _rounding(Ec, r_eq0, AV, r0[V], z)
         if stat_n > 1e-8 * (1.0 + max(tmax, 0.0)) + rounding:
             inside = viol & (r > 0.0)
             if inside.any():
