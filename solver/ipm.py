@@ -244,9 +244,16 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
         if attempt:
             if not first:
                 last_try = compn
-            # at the iteration cap, let the refinement take more active-set steps
+            # at the iteration cap, let the refinement take more active-set steps. The
+            # objective's rank in the guess's nullspace is decided against the length of
+            # its rows (as the crossover does): near a degenerate optimum the projected
+            # objective is flat to 1e-13 in some directions, and a relative rank rule
+            # steps along them, breaks rows and ends at a vertex (the push's velocity
+            # level, regressions/capped/push_velocity_level: every attempt failed so,
+            # from iterates 1e-7 from the optimum with its exact active set)
             pp = polish_level(E, r_eq0, A, r0, gamma, row_scale, z, w, lam, options, fixed,
-                              rounds=min(mi + 3, 30) if last else (1 if first else 3))
+                              rounds=min(mi + 3, 30) if last else (1 if first else 3),
+                              at_scale=True)
             if pp is None and last:
                 # crossover: primal active-set steps with a ratio test, from the iterate
                 # shortened to keep every hard row, finish the level exactly
@@ -254,7 +261,8 @@ def solve_level(E, r_eq0, A, r0, n_elastic, row_scale, linear, options,
                     z_h = _keep_hard_rows(z, A, r0, ne)
                     pp = polish_level(E, r_eq0, A, r0, gamma, row_scale,
                                       z_h, w, lam, options, fixed,
-                                      rounds=CROSSOVER_ROUNDS, ratio_test=True)
+                                      rounds=CROSSOVER_ROUNDS, ratio_test=True,
+                                      at_scale=True)
                     if pp is None:
                         pp = crossover_level(E, r_eq0, A, r0, gamma, row_scale, z_h, options,
                                              fixed, rounds=CROSSOVER_ROUNDS)

@@ -215,9 +215,10 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
             if not first:
                 last_try = compn
             rounds = min(mi + 3, 30) if last else (1 if first else 3)
+            # (the objective's rank against its rows' length: see solver.ipm)
             st, pz, pre, pr, pw, pl, pk = polish_level(
                 E, r_eq0, A, r0, ne, row_scale, z, w, lam, False, sat_guess, viol_guess,
-                False, rank_tol, rounds, False)
+                False, rank_tol, rounds, True)
             if st < 0:
                 return -1, z, r_eq, r, w.copy(), lam.copy(), iterations, kkt, False, form
             if st == 0 and last:
@@ -226,7 +227,7 @@ def solve_level(E, r_eq0, A, r0, ne, row_scale, form, opt, has_guess, sat_guess,
                     zk, _ = _keep_hard_rows(z, A, r0, ne)
                     st, pz, pre, pr, pw, pl, pk = polish_level(
                         E, r_eq0, A, r0, ne, row_scale, zk, w, lam, False, sat_guess,
-                        viol_guess, True, rank_tol, CROSSOVER_ROUNDS, False)
+                        viol_guess, True, rank_tol, CROSSOVER_ROUNDS, True)
                 if st == 0:
                     st, pz, pre, pr, pw, pl, pk = crossover_level(
                         E, r_eq0, A, r0, ne, row_scale, zk, rank_tol, CROSSOVER_ROUNDS)

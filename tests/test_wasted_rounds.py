@@ -4,10 +4,11 @@
 ``examples/push_recovery.py`` (Talos, hierarchy B, tick 403, three ticks into the push) as
 it reached the IPM: level 1 holds its 258 projected higher-level rows (``A z >= -r0``),
 level 2 its 38 projected equalities in 46 variables. With the default options its IPM
-stops at the cap of 20 Newton iterations and the crossover certifies the optimum
-(``tests/test_regressions.py`` checks the answer for every method). Here the crossover is
-made to fail, to check two pieces of wasted work that made that tick of the push the
-slowest of the run:
+stops at the cap of 20 Newton iterations (nf, its iterates stalled 2e-5 from the optimum)
+and the refinement certifies the optimum there, or an attempt of the refinement does at
+iteration 18 (ls) (``tests/test_regressions.py`` checks the answer for every method). Here
+the refinement and the crossover are made to fail, to check two pieces of wasted work that
+made that tick of the push the slowest of the run:
 
 * the retry of a capped level with scaled hard-row multipliers (``solver.nipm
   ._retry_level``) when the scaling raised no multiplier above its unit start: the same
@@ -50,7 +51,14 @@ def count_level_solves(monkeypatch) -> list:
 
 
 def crossover_fails(monkeypatch) -> None:
+    """The crossover and the interior point's refinement attempts fail: the level ends at
+    the cap (the warm start's refinement, without ``w``, is left alone)."""
     monkeypatch.setattr(ipm, "crossover_level", lambda *args, **kwargs: None)
+    original = ipm.polish_level
+
+    def polish(*args, **kwargs):
+        return None if args[7] is not None else original(*args, **kwargs)
+    monkeypatch.setattr(ipm, "polish_level", polish)
 
 
 @pytest.mark.parametrize("method", ["auto", "nf", "ls"])
@@ -93,9 +101,9 @@ def test_crossover_stops_at_a_round_that_would_repeat(monkeypatch):
     assert out is None and steps[0] == 1, steps
 
 
-@pytest.mark.parametrize("method", ["auto", "nf", "ls", "snf"])
-def test_the_crossover_certifies_the_capped_level(monkeypatch, method):
-    lv, n = levels()
+def count_crossovers(monkeypatch, relative_rank: bool = False) -> list:
+    """Record every crossover (True: it certified); ``relative_rank``: the refinement's
+    attempts decide the objective's rank by the relative rule (as before 2026-12-25)."""
     runs = []
     original = ipm.crossover_level
 
@@ -104,11 +112,44 @@ def test_the_crossover_certifies_the_capped_level(monkeypatch, method):
         runs.append(out is not None)
         return out
     monkeypatch.setattr(ipm, "crossover_level", crossover)
+    if relative_rank:
+        polish_original = ipm.polish_level
+        monkeypatch.setattr(ipm, "polish_level",
+                            lambda *args, **kwargs: polish_original(
+                                *args, **{**kwargs, "at_scale": False}))
+    return runs
+
+
+@pytest.mark.parametrize("method", ["auto", "nf", "ls", "snf"])
+def test_the_refinement_certifies_the_level_without_the_crossover(monkeypatch, method):
+    """The refinement's attempts decide the objective's rank in their guess's nullspace
+    against the objective rows' length: with ls an attempt certifies the level before the
+    cap; with nf (auto takes it here), whose iterates stall 2e-5 from the optimum, the
+    refinement at the cap does. No crossover either way."""
+    lv, n = levels()
+    runs = count_crossovers(monkeypatch)
+    res = nipm.solve(lv, method, n=n, options=Options())
+    ref = load_reference(DATA)
+    assert res.levels[1].status == "converged"
+    assert abs(res.f[1] - ref["f"][1]) <= 1e-8 * ref["f"][1], (res.f, ref["f"])
+    if method == "ls":
+        assert res.levels[1].iterations < 20 and runs == [], (res.levels[1].iterations, runs)
+    elif method != "snf":   # snf: the Schur form's refinement, its own path at the cap
+        assert res.levels[1].iterations == 20 and runs == [], runs
+
+
+@pytest.mark.parametrize("method", ["nf", "ls"])
+def test_with_the_relative_rank_rule_only_the_crossover_certifies(monkeypatch, method):
+    """What the rule above fixed: decided relative to the projected objective itself, the
+    rank counts directions in which the objective is flat to 1e-13; the steps along them
+    break rows, every attempt ends at a vertex that breaks a hard row, and only the
+    crossover at the cap certifies the level."""
+    lv, n = levels()
+    runs = count_crossovers(monkeypatch, relative_rank=True)
     res = nipm.solve(lv, method, n=n, options=Options())
     ref = load_reference(DATA)
     assert res.levels[1].status == "converged" and res.levels[1].iterations == 20
-    if method != "snf":   # snf: the Schur form's refinement, its own path at the cap
-        assert runs == [True], runs
+    assert runs == [True], runs
     assert abs(res.f[1] - ref["f"][1]) <= 1e-8 * ref["f"][1], (res.f, ref["f"])
 
 
