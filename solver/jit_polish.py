@@ -14,8 +14,8 @@ import numpy as np
 from .jit import njit
 from .blas import mv
 from . import lapack
-from .jit_nullspace import (apply_q, lstsq_min_norm, lstsq_min_norm_at_scale, qr_rank, row_norms,
-                            upper_solve_vec, widest_column)
+from .jit_nullspace import (apply_q, lstsq_min_norm, lstsq_min_norm_at_scale, qr_rank,
+                            row_norms, upper_solve_vec, widest_column)
 
 
 @njit
@@ -177,8 +177,8 @@ def _add_transposed(out, M, v, absolute):
 
 @njit(fastmath={"reassoc"})
 def _abs_normal_max(M, az, c):
-    """``max_j (|M|^T (|M| az + |c|))_j`` (0 without columns; NaN entries ignored, as
-    ``max`` of Python's treats them after a number)."""
+    """``max_j (|M|^T (|M| az + |c|))_j``, at least 0 (NaN sums are passed over, as the
+    ``max(out, v.max())`` this replaced passed over a NaN maximum)."""
     v = np.zeros(M.shape[1])
     for i in range(M.shape[0]):
         t = 0.0
