@@ -15,7 +15,9 @@ The first compile
 -----------------
 The first compile of the process (a real one, not a load from the cache) logs one line on
 the logger ``solver.jit`` at WARNING level, so that it shows without any logging set up:
-what is compiled, roughly how long it takes, and where the result goes. Its end is logged at
+what is compiled, roughly how long it takes (the functions with no valid cache entry:
+the whole core on a new machine or after an edit, a second or so for one new signature),
+and where the result goes. Its end is logged at
 INFO level with the time it took. ``logging.getLogger("solver.jit").setLevel(logging.ERROR)``
 silences both.
 
@@ -261,9 +263,23 @@ def code_lines(func: Callable) -> int:
     return sum(stmt.end_lineno - stmt.lineno + 1 for stmt in body)
 
 
+def _needs_compile(dispatcher: Any) -> bool:
+    """Whether ``dispatcher`` has neither a loaded overload nor a valid cache entry (an
+    index that a stale source left counts as none; a function always inlined compiles
+    with its callers and is not counted)."""
+    if dispatcher.overloads or dispatcher.targetoptions.get("inline") == "always":
+        return False
+    try:   # numba's cache index: empty when missing, stale or of another numba
+        return not dispatcher._cache._cache_file._load_index()
+    except Exception:  # noqa: BLE001 - numba's internals moved: count the function
+        return True
+
+
 def _estimate_seconds() -> float:
-    """The compile time of every registered function not compiled or loaded yet."""
-    lines = sum(code_lines(f) for disp, f in _registry if not disp.overloads)
+    """The compile time of every registered function neither loaded nor in the cache
+    (a process whose cache lacks one signature of one function compiles that one, in a
+    second or so, not the whole core)."""
+    lines = sum(code_lines(f) for disp, f in _registry if _needs_compile(disp))
     return FIRST_COMPILE_OVERHEAD_S + SECONDS_PER_LINE * lines
 
 

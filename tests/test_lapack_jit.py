@@ -284,6 +284,40 @@ print(json.dumps({"hits": sum(st.cache_hits.values()), "misses": sum(st.cache_mi
 """
 
 
+def test_the_compile_estimate_counts_only_what_must_compile(monkeypatch):
+    """The first-compile message's estimate: functions loaded, always inlined, or with a
+    valid cache index (another signature compiles in a second) are not counted; those
+    without one are, and so is one whose index numba cannot read."""
+    from types import SimpleNamespace as NS
+
+    def fake(overloads=None, inline=None, index=None, broken=False):
+        def load():
+            if broken:
+                raise AttributeError("numba moved it")
+            return index or {}
+        return NS(overloads=overloads or {}, targetoptions={"inline": inline} if inline else {},
+                  _cache=NS(_cache_file=NS(_load_index=load)))
+
+    def body():   # 10 lines of code
+        a = 1
+        a += 1
+        a += 1
+        a += 1
+        a += 1
+        a += 1
+        a += 1
+        a += 1
+        a += 1
+        return a
+    cases = [(fake(overloads={"sig": 1}), False), (fake(inline="always"), False),
+             (fake(index={"sig": 1}), False), (fake(), True), (fake(broken=True), True)]
+    for disp, counted in cases:
+        assert jit._needs_compile(disp) is counted
+    monkeypatch.setattr(jit, "_registry", [(d, body) for d, _ in cases])
+    assert jit._estimate_seconds() == pytest.approx(jit.FIRST_COMPILE_OVERHEAD_S
+                                                    + 2 * 10 * jit.SECONDS_PER_LINE)
+
+
 @pytest.mark.skipif(CHILD or not jit.JIT_ENABLED, reason="needs numba (compiled mode)")
 def test_cache_is_reused_by_a_second_process(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_DISABLE_JIT"}
