@@ -30,7 +30,6 @@ Both run with one BLAS thread (see :mod:`solver.threads`).
 from __future__ import annotations
 
 import dataclasses
-import time
 from typing import Any, Mapping
 
 import numpy as np
@@ -242,15 +241,12 @@ class HierarchyController:
         float
             The wall time of that tick (s).
         """
-        saved = (self._params, self._stacked, self._previous)
-        state = self._inner._state()
-        t0 = time.perf_counter()
+        saved = (self._params, self._stacked)
+        self._params, self._stacked = params, self.problem._stacked_params(params)
         try:
-            self.step(u, params)
+            return self._inner.warm_up(np.asarray(u, dtype=float).reshape(-1))
         finally:
-            self._params, self._stacked, self._previous = saved
-            self._inner._restore(state)
-        return time.perf_counter() - t0
+            self._params, self._stacked = saved
 
     def step(self, u: Any, params: Mapping[str, Any] | None = None) -> np.ndarray:
         """Linearise at ``u`` with ``params``, solve one HLSP, return the next ``u``.

@@ -174,6 +174,14 @@ class HierarchicalNewton:
         self.newton: list[bool] = []
         self._built: tuple[int, list[Level], dict] | None = None
 
+    def state(self) -> tuple:
+        """What :meth:`model` changes, for :meth:`restore` (a tick to be forgotten)."""
+        return list(self.newton), self._built
+
+    def restore(self, state: tuple) -> None:
+        """Back to a :meth:`state`."""
+        self.newton, self._built = list(state[0]), state[1]
+
     def model(self, levels: Sequence[Level], u: np.ndarray,
               key: int | None = None) -> tuple[list[Level], dict[int, np.ndarray]]:
         """The HLSP levels with second-order models where a residual stays nonzero.

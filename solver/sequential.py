@@ -458,10 +458,11 @@ def _solve_step(model, levels, own_curvature, nx, radius, method, options, f, wa
                     options=options, n=nx, warm_start=warm_start)
     dt = time.perf_counter() - t0
     dx = res.x
-    if f_pred is None and type(levels) is PackedLevels and not own_curvature:
-        f_pred = levels.objectives_at(dx)
-    elif f_pred is None:
-        f_pred = predicted_objectives(levels, dx, own_curvature)
+    if f_pred is None:   # (the one-call tick made it already)
+        if type(levels) is PackedLevels and not own_curvature:
+            f_pred = levels.objectives_at(dx)
+        else:
+            f_pred = predicted_objectives(levels, dx, own_curvature)
     if compiled_glue() and dx.dtype == np.float64 and dx.ndim == 1:
         step, finite = scaled_max_abs(dx, _ONE if scale is None else scale, scale is not None)
     else:
@@ -542,16 +543,6 @@ class Controller:
         if self.newton is not None:
             self.newton.reset()
 
-    def _state(self) -> tuple:
-        """What a step changes (for :meth:`warm_up`)."""
-        newton = None if self.newton is None else (list(self.newton.newton), self.newton._built)
-        return self.radius, self.last, self._pending, newton
-
-    def _restore(self, state: tuple) -> None:
-        self.radius, self.last, self._pending, newton = state
-        if newton is not None:
-            self.newton.newton, self.newton._built = list(newton[0]), newton[1]
-
     def warm_up(self, u: np.ndarray) -> float:
         """Run one tick at ``u`` and forget it: the first step's one-off costs paid now.
 
@@ -572,12 +563,15 @@ class Controller:
         float
             The wall time of that tick (s).
         """
-        state = self._state()
+        state = (self.radius, self.last, self._pending,
+                 None if self.newton is None else self.newton.state())
         t0 = time.perf_counter()
         try:
             self.step(u)
         finally:
-            self._restore(state)
+            self.radius, self.last, self._pending, newton = state
+            if newton is not None:
+                self.newton.restore(newton)
         return time.perf_counter() - t0
 
     @limit_blas_threads

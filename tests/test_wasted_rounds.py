@@ -50,7 +50,7 @@ def count_level_solves(monkeypatch) -> list:
     return calls
 
 
-def crossover_fails(monkeypatch) -> None:
+def refinement_fails(monkeypatch) -> None:
     """The crossover and the interior point's refinement attempts fail: the level ends at
     the cap (the warm start's refinement, without ``w``, is left alone)."""
     monkeypatch.setattr(ipm, "crossover_level", lambda *args, **kwargs: None)
@@ -64,7 +64,7 @@ def crossover_fails(monkeypatch) -> None:
 @pytest.mark.parametrize("method", ["auto", "nf", "ls"])
 def test_no_retry_that_repeats_the_first_run(monkeypatch, method):
     lv, n = levels()
-    crossover_fails(monkeypatch)
+    refinement_fails(monkeypatch)
     calls = count_level_solves(monkeypatch)
     res = nipm.solve(lv, method, n=n, options=Options())
     assert res.levels[1].status == "max_iter"   # the level this file is about
@@ -74,7 +74,7 @@ def test_no_retry_that_repeats_the_first_run(monkeypatch, method):
 
 def test_the_scaled_retry_still_runs_where_it_changes_the_start(monkeypatch):
     lv, n = levels(scale=100.0)   # gradient 1e4 times larger: hard multipliers start at ~2e2
-    crossover_fails(monkeypatch)
+    refinement_fails(monkeypatch)
     calls = count_level_solves(monkeypatch)
     res = nipm.solve(lv, "nf", n=n, options=Options())
     assert res.levels[1].status == "max_iter"
